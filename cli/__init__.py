@@ -1,0 +1,1 @@
+"""Command-line adapter: ``undertone <command>``. Only this package prints."""

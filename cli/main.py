@@ -1,0 +1,56 @@
+"""Entry point of the ``undertone`` command.
+
+Each command lives in its own module ``cli/cmd_<name>.py`` with ``register(sub)``
+(adds its parser and sets ``func``). Every error Undertone raises on purpose, and
+every argument error, becomes one line on stderr and exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from engine.errors import UndertoneError
+
+COMMANDS = ("render", "analyze", "paper", "bench", "presets")
+
+EXIT_OK = 0
+EXIT_USAGE = 2
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse prints usage plus the error; we promise a single line."""
+
+    def error(self, message):  # noqa: D401 - argparse API
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = OneLineParser(
+        prog="undertone",
+        description="Undertone: a physical bowed-string synthesizer with ALF undertones.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND",
+                                parser_class=OneLineParser)
+    sub.required = True
+    for name in COMMANDS:
+        importlib.import_module(f"cli.cmd_{name}").register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or EXIT_OK)
+    except UndertoneError as exc:
+        print(f"undertone {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print(f"undertone {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

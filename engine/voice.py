@@ -1,0 +1,179 @@
+"""One bowed string: owns the kernel's state arrays and drives the block kernel.
+
+Lifecycle (CLAP-like): constructing does no audio work; ``activate`` allocates
+every array and compiles (or loads) every kernel; ``process`` never allocates;
+``reset`` silences the string and keeps the controls.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import body as body_mod
+from . import params as P
+from .kernels import string_modal as K
+from .presets import Preset
+from .string import cutoff_hz
+
+# Output full scale: 1.0 in the WAV is this many newtons at the bridge, so
+# ordinary playing (bridge forces of 0.1..5 N) sits well below clipping.
+BRIDGE_FULL_SCALE_N = 20.0
+BODY_FULL_SCALE_N = 20.0
+BRIDGE_TAPER_START = 0.6   # fraction of the modal cut-off where the bridge taper begins
+BETA_EFFECTIVE_MAX = 0.5
+
+
+class BowedString:
+    """A single bowed string with body, in SI units.
+
+    Parameters
+    ----------
+    preset : Preset
+        String, friction and body description.
+    """
+
+    def __init__(self, preset: Preset):
+        self.preset = preset
+        self.sample_rate_hz = 0.0
+        self.max_block = 0
+        self.active = False
+
+    # --- lifecycle -------------------------------------------------------
+    def activate(self, sample_rate_hz: float, max_block: int, *,
+                 snapshot_every: int = 0, snapshot_capacity: int = 0) -> None:
+        """[main-thread, inactive] Allocate state for ``max_block`` frames and warm kernels."""
+        fs = float(sample_rate_hz)
+        s = self.preset.string
+        f = self.preset.friction
+        sigma0, sigma1 = s.loss_rates()
+        phys = np.zeros(K.N_PHYS)
+        phys[K.P_LEN] = s.length_m
+        phys[K.P_F1] = s.f0_hz
+        phys[K.P_TENSION] = s.tension_n
+        phys[K.P_MU] = s.linear_density_kg_m
+        phys[K.P_B] = s.inharmonicity
+        phys[K.P_SIG0] = sigma0
+        phys[K.P_SIG1] = sigma1
+        phys[K.P_FS] = fs
+        phys[K.P_FCUT] = cutoff_hz(fs)
+        phys[K.P_MUS] = f.mu_s
+        phys[K.P_MUD] = f.mu_d
+        phys[K.P_V0] = f.v0_mps
+        phys[K.P_LAW] = f.law_index
+        phys[K.P_TAPER] = BRIDGE_TAPER_START
+        phys[K.P_BODY_DIRECT] = self.preset.body.direct
+        phys[K.P_BETA_MAX] = BETA_EFFECTIVE_MAX
+        self.phys = phys
+        mmax = max(s.mode_count(fs), 1)
+        self.coef = np.zeros((K.N_COEF, mmax))
+        self.q = np.zeros((2, mmax))
+        self.ist = np.zeros(K.N_IST, dtype=np.int64)
+        self.fst = np.zeros(K.N_FST)
+        self.ctl = np.array(P.defaults(), dtype=np.float64)
+        self.alpha = np.array([_one_pole(p.smoothing_ms, fs) for p in P.PARAMS])
+        self.body = body_mod.design(self.preset.body, fs)
+        self.body_state = np.zeros((self.body.shape[0], 2))
+        self.targets = np.zeros((max_block, P.N_CONTROLS))
+        self.out_body = np.zeros(max_block)
+        self.out_bridge = np.zeros(max_block)
+        self.probe_v = np.zeros(max_block)
+        self.probe_stick = np.zeros(max_block, dtype=np.uint8)
+        self.snapshot_every = int(snapshot_every)
+        self.snap = np.zeros((snapshot_capacity, mmax))
+        self.snap_len = np.zeros((snapshot_capacity, 2))
+        self.sample_rate_hz = fs
+        self.max_block = int(max_block)
+        self.set_controls(self.ctl)
+        self._warm()
+        self.active = True
+
+    def deactivate(self) -> None:
+        """[main-thread, active] Release the state arrays."""
+        self.active = False
+
+    def reset(self) -> None:
+        """[main-thread or audio-thread, active] Silence the string; controls are kept."""
+        K.clear_state(self.q, self.body_state, self.ist)
+        self.ist[K.I_COUNTER] = 0
+        self.ist[K.I_SNAP] = 0
+        self.ist[K.I_DIRTY] = 1
+
+    def set_controls(self, values) -> None:
+        """[main-thread] Jump every control to ``values`` (no smoothing): a starting state."""
+        self.ctl[:] = values
+        self.fst[K.F_GAIN] = self.fst[K.F_GAIN_TGT] = 10.0 ** (self.ctl[P.OUTPUT_GAIN] / 20.0)
+        self.ist[K.I_DIRTY] = 1
+        K.update_modes(self.phys, self.coef, self.ist, self.fst,
+                       self.ctl[P.PITCH], self.ctl[P.BOW_BETA])
+
+    def _warm(self) -> None:
+        """Compile or load every kernel now, so the first block does no JIT work."""
+        self.process(0)
+        K.string_energy_j(self.coef, self.q, self.ist, self.sample_rate_hz)
+        K.soft_limit(0.0)
+
+    # --- audio ---------------------------------------------------------------
+    def process(self, n: int) -> None:
+        """[audio-thread, active] Advance ``n`` frames toward ``self.targets[:n]``.
+
+        Results are in ``out_body``, ``out_bridge``, ``probe_v`` and
+        ``probe_stick`` (first ``n`` entries).
+        """
+        K.process_block(n, self.phys, self.coef, self.q, self.ist, self.fst, self.ctl,
+                        self.alpha, self.targets, self.body, self.body_state,
+                        1.0 / BODY_FULL_SCALE_N, 1.0 / BRIDGE_FULL_SCALE_N,
+                        self.out_body, self.out_bridge, self.probe_v, self.probe_stick,
+                        self.snapshot_every, self.snap, self.snap_len)
+
+    # --- inspection ------------------------------------------------------------
+    def energy_j(self) -> float:
+        """[main-thread] Energy stored in the string, J."""
+        return float(K.string_energy_j(self.coef, self.q, self.ist, self.sample_rate_hz))
+
+    @property
+    def mode_count(self) -> int:
+        return int(self.ist[K.I_MACT])
+
+    @property
+    def admittance_s_kg(self) -> float:
+        return float(self.fst[K.F_Y])
+
+    @property
+    def vibrating_length_m(self) -> float:
+        return float(self.fst[K.F_LVIB])
+
+    @property
+    def beta_effective(self) -> float:
+        return float(self.fst[K.F_BETA_EFF])
+
+    @property
+    def safety_resets(self) -> int:
+        return int(self.ist[K.I_RESETS])
+
+    def pluck(self, beta: float, amplitude_m: float) -> None:
+        """[main-thread] Start from a triangular displacement (zero velocity).
+
+        The peak ``amplitude_m`` is at ``beta`` of the current vibrating length.
+        """
+        length = self.vibrating_length_m
+        mact = self.mode_count
+        m = np.arange(1, mact + 1)
+        norm = math.sqrt(2.0 / (self.preset.string.linear_density_kg_m * length))
+        coeff = 2.0 * amplitude_m * np.sin(m * math.pi * beta) / (m ** 2 * math.pi ** 2
+                                                                  * beta * (1.0 - beta))
+        self.q[:, :] = 0.0
+        self.q[0, :mact] = coeff / norm
+        self.q[1, :mact] = coeff / norm
+
+    def __repr__(self) -> str:
+        values = ", ".join(f"{p.key}={self.ctl[p.id]:.4g}" for p in P.PARAMS) if self.active else ""
+        return f"BowedString({self.preset.name!r}, {values})"
+
+
+def _one_pole(time_ms: float, sample_rate_hz: float) -> float:
+    """Per-sample coefficient of a one-pole smoother with time constant ``time_ms``."""
+    if time_ms <= 0.0:
+        return 1.0
+    return 1.0 - math.exp(-1000.0 / (time_ms * sample_rate_hz))
