@@ -13,7 +13,7 @@ import sys
 
 from engine.errors import UndertoneError
 
-COMMANDS = ("render", "analyze", "paper", "bench", "presets")
+COMMANDS = ("demo", "render", "analyze", "presets", "paper", "bench")
 
 EXIT_OK = 0
 EXIT_USAGE = 2

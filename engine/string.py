@@ -73,12 +73,15 @@ class StringSpec:
 
 
 def cutoff_hz(sample_rate_hz: float) -> float:
-    """Highest modal frequency kept: 0.9 Nyquist, at most 20 kHz.
+    """Highest modal frequency kept: 0.9 Nyquist.
 
-    A fixed audio-band limit makes the model (nearly) the same at 44.1, 48 and
-    96 kHz; the modal recursion is exact, only the bow's sampling differs.
+    The modes must fill (nearly) the whole band: the bow's one-sample
+    admittance is the sum over modes, and only a full band gives 1/(2 Z0)
+    without a large correction. A fixed 20 kHz limit looked attractive (same
+    modes at every rate), but at 96 kHz and above the correction it needed
+    over-drove the modes and Helmholtz motion broke up.
     """
-    return min(0.45 * sample_rate_hz, 20000.0)
+    return 0.45 * sample_rate_hz
 
 
 def tension_from_density(length_m: float, f0_hz: float, mu: float) -> float:

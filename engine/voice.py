@@ -19,8 +19,8 @@ from .string import cutoff_hz
 
 # Output full scale: 1.0 in the WAV is this many newtons at the bridge, so
 # ordinary playing (bridge forces of 0.1..5 N) sits well below clipping.
-BRIDGE_FULL_SCALE_N = 20.0
-BODY_FULL_SCALE_N = 20.0
+BRIDGE_FULL_SCALE_N = 2.0
+BODY_FULL_SCALE_N = 2.0
 BRIDGE_TAPER_START = 0.6   # fraction of the modal cut-off where the bridge taper begins
 BETA_EFFECTIVE_MAX = 0.5
 

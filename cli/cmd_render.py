@@ -1,0 +1,140 @@
+"""``undertone render``: constant bowing or a gesture file, to WAV or FLAC."""
+
+from __future__ import annotations
+
+import sys
+
+from engine import gesture as G
+from engine import params as P
+from engine import presets
+from engine import render as R
+from engine.adapters import audiofile
+from engine.errors import ParameterError
+
+from .progress import ProgressBar
+from .report import print_render_report
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "render", help="render bowing offline to a WAV/FLAC file",
+        description="Render constant bowing (--preset with bow controls) or a gesture "
+                    "file (--gesture) offline, through the real-time engine's kernel.")
+    p.add_argument("--preset", help="preset name or .toml path (see 'undertone presets')")
+    p.add_argument("--gesture", metavar="FILE.toml", help="timed breakpoints for the controls")
+    pitch = p.add_mutually_exclusive_group()
+    pitch.add_argument("--note", type=float, metavar="MIDI_NUMBER",
+                       help="stopped note as a MIDI number (default: the open string)")
+    pitch.add_argument("--freq", type=float, metavar="HZ", help="stopped note as a frequency")
+    bow = p.add_mutually_exclusive_group()
+    bow.add_argument("--force", type=float, metavar="N",
+                     help=f"bow force, {P.BY_KEY['bow_force_n'].range_text()}")
+    bow.add_argument("--pressing-depth", type=float, metavar="MM",
+                     help=f"bow pressing depth (converted through the tension), 0 .. "
+                          f"{P.PRESSING_DEPTH_MAX_MM:g} mm")
+    p.add_argument("--speed", type=float, metavar="M_PER_S",
+                   help=f"bow speed, signed, {P.BY_KEY['bow_speed_mps'].range_text()}")
+    p.add_argument("--position", type=float, metavar="BETA",
+                   help=f"bow distance from the bridge / open string length, "
+                        f"{P.BY_KEY['bow_beta'].range_text()}")
+    p.add_argument("--duration", type=float, metavar="S", help="seconds to render (default 2)")
+    p.add_argument("--sample-rate", type=float, metavar="HZ", help="default 48000")
+    p.add_argument("--output", choices=("body", "bridge"),
+                   help="body radiation (default) or the raw bridge force")
+    p.add_argument("--gain", type=float, metavar="DB", default=0.0,
+                   help=f"output gain, {P.BY_KEY['output_gain_db'].range_text()}")
+    p.add_argument("--float32", action="store_true", help="write 32-bit float samples (WAV only)")
+    p.add_argument("--bit-depth", choices=("16", "24"), default="24",
+                   help="PCM bit depth when not float32 (default 24)")
+    p.add_argument("--probe", metavar="FILE.npz",
+                   help="save bow velocity, stick/slip state and string shape")
+    p.add_argument("--probe-rate", type=float, default=4000.0, metavar="HZ",
+                   help="string-shape sampling rate of the probe (default 4000)")
+    p.add_argument("--block-size", type=int, default=R.DEFAULT_BLOCK, metavar="N",
+                   help=f"frames per kernel call (default {R.DEFAULT_BLOCK}); output does not "
+                        f"depend on it")
+    p.add_argument("--quiet", action="store_true", help="no progress bar, no report")
+    p.add_argument("-o", dest="out", required=True, metavar="OUT.wav",
+                   help="output file (.wav or .flac)")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    audiofile.check_output_path(args.out)
+    if args.probe:
+        audiofile.check_output_path(args.probe, {".npz": "NPZ"})
+    if args.float32 and args.out.lower().endswith(".flac"):
+        raise ParameterError("FLAC cannot hold float32 samples; use a .wav output")
+    job = _gesture_job(args) if args.gesture else _constant_job(args)
+    preset, controls, duration, rate, output, sections = job
+    probe = None
+    if args.probe:
+        if not (10.0 <= args.probe_rate <= rate):
+            raise ParameterError(f"--probe-rate {args.probe_rate:g} Hz is out of range; "
+                                 f"allowed 10 .. {rate:g} Hz")
+        probe = R.ProbeSpec(shape_rate_hz=args.probe_rate)
+    bar = ProgressBar("rendering", enabled=not args.quiet and duration >= 3.0)
+    try:
+        result = R.render(preset, controls, duration, rate, block_size=args.block_size,
+                          probe=probe, keep_probe=True, progress=bar.update)
+    finally:
+        bar.close()
+    subtype = "float32" if args.float32 else f"pcm{args.bit_depth}"
+    audiofile.write_audio(args.out, result.output(output), rate, subtype)
+    if args.probe:
+        audiofile.write_probe(args.probe, result.probe_arrays())
+    if not args.quiet:
+        print_render_report(args.out, result, output, sections, preset, sys.stdout)
+    return 0
+
+
+def _constant_job(args):
+    if not args.preset:
+        raise ParameterError("render needs --preset NAME (constant bowing) or --gesture FILE.toml")
+    preset = presets.load(args.preset)
+    pitch = 0.0
+    if args.note is not None or args.freq is not None:
+        pitch = G.pitch_for(preset.string, note=args.note, freq_hz=args.freq)
+    if args.pressing_depth is not None:
+        _finite("--pressing-depth", args.pressing_depth)
+    controls = R.constant_controls(
+        preset, force_n=_opt("bow_force_n", args.force, "--force"),
+        pressing_depth_mm=args.pressing_depth,
+        speed_mps=_opt("bow_speed_mps", args.speed, "--speed"),
+        beta=_opt("bow_beta", args.position, "--position"), pitch_semitones=pitch,
+        gain_db=_opt("output_gain_db", args.gain, "--gain"))
+    duration = R.check_duration(2.0 if args.duration is None else args.duration)
+    rate = R.check_sample_rate(48000.0 if args.sample_rate is None else args.sample_rate)
+    return preset, controls, duration, rate, args.output or "body", []
+
+
+def _gesture_job(args):
+    for flag, value in (("--note", args.note), ("--freq", args.freq), ("--force", args.force),
+                        ("--pressing-depth", args.pressing_depth), ("--speed", args.speed),
+                        ("--position", args.position)):
+        if value is not None:
+            raise ParameterError(f"{flag} cannot be combined with --gesture (the gesture sets it)")
+    g = G.load(args.gesture)
+    name = args.preset or g.preset
+    if not name:
+        raise ParameterError(f"{args.gesture}: no preset; give --preset NAME or preset = \"...\"")
+    preset = presets.load(name)
+    rate = R.check_sample_rate(args.sample_rate or g.sample_rate_hz or 48000.0)
+    duration = R.check_duration(args.duration if args.duration is not None else g.duration_s)
+    controls = G.GestureControls(g, preset.string, rate, preset.bow)
+    return preset, controls, duration, rate, args.output or g.output or "body", g.sections
+
+
+def _opt(key, value, flag):
+    if value is None:
+        return None
+    try:
+        return P.param(key).check(value)
+    except ParameterError as exc:
+        raise ParameterError(f"{flag}: {exc}") from None
+
+
+def _finite(flag, value):
+    if not (0.0 <= value <= P.PRESSING_DEPTH_MAX_MM):
+        raise ParameterError(f"{flag} {value:g} mm is out of range; allowed 0 .. "
+                             f"{P.PRESSING_DEPTH_MAX_MM:g} mm")

@@ -1,0 +1,54 @@
+"""A progress bar on stderr for long work; silent when disabled or not a terminal."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+
+class ProgressBar:
+    """``update(done, total)`` redraws at most 10 times a second; ``close()`` ends the line.
+
+    On a terminal it redraws in place; elsewhere (logs, CI) it prints a line
+    at every 25 % so long jobs still show they are alive.
+    """
+
+    def __init__(self, label: str, *, enabled: bool = True, stream=None):
+        self.label = label
+        self.stream = stream or sys.stderr
+        self.enabled = enabled
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.start = time.monotonic()
+        self.last = 0.0
+        self.last_quarter = -1
+        self.drawn = False
+
+    def update(self, done: int, total: int) -> None:
+        if not self.enabled or total <= 0:
+            return
+        now = time.monotonic()
+        frac = done / total
+        if self.tty:
+            if now - self.last < 0.1 and done < total:
+                return
+            self.last = now
+            width = 30
+            filled = int(width * frac)
+            elapsed = now - self.start
+            eta = elapsed / frac - elapsed if frac > 0 else 0.0
+            self.stream.write(f"\r{self.label} [{'#' * filled}{'.' * (width - filled)}] "
+                              f"{100 * frac:5.1f}%  {elapsed:5.1f} s, {eta:5.1f} s left")
+            self.stream.flush()
+            self.drawn = True
+        else:
+            quarter = int(frac * 4)
+            if quarter > self.last_quarter:
+                self.last_quarter = quarter
+                self.stream.write(f"{self.label}: {100 * frac:.0f}%\n")
+                self.stream.flush()
+
+    def close(self) -> None:
+        if self.drawn:
+            self.stream.write("\n")
+            self.stream.flush()
+            self.drawn = False

@@ -1,0 +1,1 @@
+"""Adapters at the edges: files, (later) audio devices and MIDI ports."""

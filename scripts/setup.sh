@@ -1,0 +1,16 @@
+#!/usr/bin/env bash
+# Creates .venv and installs Undertone with everything its tests and figures need.
+# Sourced by demo.sh and test.sh; safe to run again (it only adds what is missing).
+set -euo pipefail
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$root"
+PY="${PYTHON:-python3}"
+if [ ! -x .venv/bin/python ]; then
+  "$PY" -m venv .venv
+fi
+stamp=.venv/.undertone-installed
+if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
+  .venv/bin/python -m pip install --quiet --upgrade pip
+  .venv/bin/python -m pip install --quiet -e ".[test,plot]"
+  touch "$stamp"
+fi
