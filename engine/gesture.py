@@ -26,7 +26,8 @@ Gesture files (TOML)::
     end_s = 2.0
 
 A control not given at a point is interpolated between the points that give it
-and held before the first and after the last.
+and held after the last; before the first point that gives it, it starts from
+its default (the preset's [bow] value or the parameter table's) at t = 0.
 """
 
 from __future__ import annotations
@@ -50,6 +51,7 @@ POINT_KEYS = ("time_s", "ramp", "pressing_depth_mm", "note", "freq_hz") + tuple(
     p.key for p in P.PARAMS)
 TOP_KEYS = ("preset", "sample_rate_hz", "duration_s", "output", "point", "section")
 MAX_DURATION_S = 3600.0
+OPEN_STRING_TOLERANCE_ST = 0.1
 
 
 def note_to_hz(note: float) -> float:
@@ -68,7 +70,9 @@ def pitch_for(string: StringSpec, *, note=None, freq_hz=None, where="") -> float
         raise ParameterError(f"{prefix}frequency must be a positive number in Hz, got {freq_hz!r}")
     pitch = string.pitch_for_freq(float(freq_hz))
     spec = P.PARAMS[P.PITCH]
-    if not (-1e-9 <= pitch <= spec.max + 1e-9):
+    # A note a few cents below the open string (MIDI 55 is 195.998 Hz, a violin G
+    # is tuned to 196.0) is the open string.
+    if not (-OPEN_STRING_TOLERANCE_ST <= pitch <= spec.max + 1e-9):
         top = string.f0_hz * 2.0 ** (spec.max / 12.0)
         raise ParameterError(
             f"{prefix}{float(freq_hz):.2f} Hz is not playable on this string; allowed "
@@ -231,12 +235,10 @@ class GestureControls:
             pts = list(gesture.values.get(p.key, []))
             if p.key == "pitch_semitones":
                 pts = self._pitch_points()
-            if not pts:
-                pts = [(0, defaults.get(p.key, p.default))]
-            self.curves[p.key] = self._curve(pts, p.key)
+            self.curves[p.key] = self._curve(pts, p.key, defaults.get(p.key, p.default))
         if gesture.uses_depth:
             self.curves["pressing_depth_mm"] = self._curve(
-                gesture.values["pressing_depth_mm"], "pressing_depth_mm")
+                gesture.values["pressing_depth_mm"], "pressing_depth_mm", 0.0)
 
     def _pitch_points(self):
         pts = []
@@ -250,17 +252,27 @@ class GestureControls:
                 pts.append((i, val))
         return sorted(pts)
 
-    def _curve(self, pts, key):
+    def _curve(self, pts, key, default):
+        """(times, values, ramps) of one control.
+
+        A control first given after t = 0 starts at its default (the preset's
+        bow setting or the parameter table's) and arrives by that point's ramp.
+        """
+        times = [float(self.gesture.times_s[i]) for i, _ in pts]
+        vals = [v for _, v in pts]
+        ramps = [self.gesture.ramps[i] for i, _ in pts]
         idx = [i for i, _ in pts]
-        times = self.gesture.times_s[idx]
-        vals = np.array([v for _, v in pts], dtype=np.float64)
-        ramps = [self.gesture.ramps[i] for i in idx]
+        if not pts or times[0] > 0.0:
+            times.insert(0, 0.0)
+            vals.insert(0, default)
+            ramps.insert(0, "linear")
+            idx.insert(0, -1)
         for j in range(1, len(vals)):
             if ramps[j] == "exponential" and not (vals[j - 1] * vals[j] > 0):
                 raise GestureError(
                     f"point[{idx[j]}]: an exponential ramp of {key} needs nonzero values of one "
                     f"sign, got {vals[j - 1]:g} -> {vals[j]:g}; use ramp = \"linear\"")
-        return times, vals, ramps
+        return np.array(times), np.array(vals, dtype=np.float64), ramps
 
     def initial(self) -> np.ndarray:
         row = np.zeros((1, P.N_CONTROLS))

@@ -32,7 +32,7 @@ except ModuleNotFoundError:  # Python 3.10
 from . import params as P
 from .body import BodyMode, BodySpec
 from .bow import LAWS, FrictionSpec
-from .errors import PresetError
+from .errors import ParameterError, PresetError
 from .string import (StringSpec, density_from_tension, solid_density,
                      tension_from_density)
 
@@ -229,7 +229,10 @@ def _bow(v, b: dict) -> dict:
     if not isinstance(b, dict):
         raise PresetError(f"{v.source}: bow must be a table")
     v.keys(b, BOW_KEYS, "bow")
-    return {k: P.param(k).check(b[k], where=f"{v.source}: bow") for k in BOW_KEYS if k in b}
+    try:
+        return {k: P.param(k).check(b[k], where=f"{v.source}: bow") for k in BOW_KEYS if k in b}
+    except ParameterError as exc:
+        raise PresetError(str(exc)) from None
 
 
 class _Validator:

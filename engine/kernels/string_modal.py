@@ -77,7 +77,7 @@ F_PITCH = 0        # pitch (semitones) the coefficients were computed for
 F_BETA = 1         # bow_beta the coefficients were computed for
 F_CGAIN = 2        # force -> modal kick gain
 F_Y = 3            # bow-point admittance, s/kg
-F_SWPHI = 4        # sum of bridge weight * bow shape
+F_SWPHI = 4        # sum of bridge weight * bow shape (bridge force per unit modal kick)
 F_GAIN = 5         # smoothed linear output gain
 F_LVIB = 6         # current vibrating length, m
 F_BETA_EFF = 7     # current effective bow position
@@ -169,7 +169,7 @@ def update_modes(phys, coef, ist, fst, pitch_st, beta_open):
     cgain = k / (z0 * sum_phi2) if sum_phi2 > 0.0 else 0.0
     fst[F_CGAIN] = cgain
     fst[F_Y] = cgain * sum_phi2 / (2.0 * k)
-    fst[F_SWPHI] = cgain * sum_wphi
+    fst[F_SWPHI] = sum_wphi
     fst[F_PITCH] = pitch_st
     fst[F_BETA] = beta_open
     fst[F_LVIB] = length
