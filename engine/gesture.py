@@ -48,7 +48,7 @@ except ModuleNotFoundError:  # Python 3.10
 
 RAMPS = ("linear", "exponential", "step")
 POINT_KEYS = ("time_s", "ramp", "pressing_depth_mm", "note", "freq_hz") + tuple(
-    p.key for p in P.PARAMS)
+    p.key for p in P.CONTROLS)
 TOP_KEYS = ("preset", "sample_rate_hz", "duration_s", "output", "point", "section")
 MAX_DURATION_S = 3600.0
 OPEN_STRING_TOLERANCE_ST = 0.1
@@ -229,7 +229,7 @@ class GestureControls:
         self.string = string
         self.fs = float(sample_rate_hz)
         self.curves = {}
-        for p in P.PARAMS:
+        for p in P.CONTROLS:
             if p.key == "bow_force_n" and gesture.uses_depth:
                 continue
             pts = list(gesture.values.get(p.key, []))
@@ -281,7 +281,7 @@ class GestureControls:
 
     def fill(self, start: int, out: np.ndarray) -> None:
         t = (start + np.arange(out.shape[0])) / self.fs
-        for p in P.PARAMS:
+        for p in P.CONTROLS:
             if p.key in self.curves:
                 out[:, p.id] = _evaluate(self.curves[p.key], t)
         if self.gesture.uses_depth:

@@ -28,6 +28,7 @@ class Param:
     default: float
     smoothing_ms: float
     doc: str
+    scope: str = "string"     # "string": a kernel control of every string; "engine": note handling
 
     def check(self, value, *, where: str = "") -> float:
         """Return ``value`` as a float, or raise ParameterError naming the rule."""
@@ -63,6 +64,10 @@ BOW_BETA = 2
 PITCH = 3
 BOW_CONTACT = 4
 OUTPUT_GAIN = 5
+PITCH_BEND = 6
+BOW_DIRECTION = 7
+VELOCITY_SENSITIVITY = 8
+PRESSURE_FORCE = 9
 
 PARAMS: tuple[Param, ...] = (
     Param(BOW_FORCE, "bow_force_n", "Bow force", "N", 0.0, 10.0, 0.5, 5.0,
@@ -80,9 +85,23 @@ PARAMS: tuple[Param, ...] = (
           "1 with the bow on the string, 0 lifted; the force is multiplied by it."),
     Param(OUTPUT_GAIN, "output_gain_db", "Output gain", "dB", -60.0, 12.0, 0.0, 20.0,
           "Gain applied to both outputs (body and bridge)."),
+    Param(PITCH_BEND, "pitch_bend_semitones", "Pitch bend", "semitones", -48.0, 48.0, 0.0, 0.0,
+          "Added to every note's finger stop (a note cannot go below its open string).",
+          "engine"),
+    Param(BOW_DIRECTION, "bow_direction", "Bow direction", "", -1.0, 1.0, 1.0, 0.0,
+          "Sign of the bow speed for notes: +1 down-bow, -1 up-bow (values round to a sign).",
+          "engine"),
+    Param(VELOCITY_SENSITIVITY, "velocity_sensitivity", "Velocity sensitivity", "", 0.0, 1.0,
+          0.5, 0.0, "How much note-on velocity scales the attack force and speed: gain = "
+          "1 - s + 2 s v, so velocity 0.5 plays the controls as set.", "engine"),
+    Param(PRESSURE_FORCE, "pressure_force_n", "Pressure force", "N", 0.0, 10.0, 3.0, 0.0,
+          "Bow force of a note at full pressure expression (aftertouch, MPE pressure).",
+          "engine"),
 )
 
-N_CONTROLS = len(PARAMS)
+N_CONTROLS = 6          # ids 0..5 are the kernel's per-string control slots
+N_PARAMS = len(PARAMS)
+CONTROLS = PARAMS[:N_CONTROLS]
 BY_KEY = {p.key: p for p in PARAMS}
 
 # Derived input: the seed paper sets pressure by pressing depth; it is converted to
@@ -100,6 +119,11 @@ def param(key: str) -> Param:
 
 
 def defaults() -> list[float]:
+    """Default values of the kernel controls (ids 0..N_CONTROLS-1)."""
+    return [p.default for p in PARAMS[:N_CONTROLS]]
+
+
+def all_defaults() -> list[float]:
     return [p.default for p in PARAMS]
 
 

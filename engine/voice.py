@@ -72,7 +72,7 @@ class BowedString:
         self.ist = np.zeros(K.N_IST, dtype=np.int64)
         self.fst = np.zeros(K.N_FST)
         self.ctl = np.array(P.defaults(), dtype=np.float64)
-        self.alpha = np.array([_one_pole(p.smoothing_ms, fs) for p in P.PARAMS])
+        self.alpha = np.array([_one_pole(p.smoothing_ms, fs) for p in P.CONTROLS])
         self.body = body_mod.design(self.preset.body, fs)
         self.body_state = np.zeros((self.body.shape[0], 2))
         self.targets = np.zeros((max_block, P.N_CONTROLS))
@@ -168,7 +168,7 @@ class BowedString:
         self.q[1, :mact] = coeff / norm
 
     def __repr__(self) -> str:
-        values = ", ".join(f"{p.key}={self.ctl[p.id]:.4g}" for p in P.PARAMS) if self.active else ""
+        values = ", ".join(f"{p.key}={self.ctl[p.id]:.4g}" for p in P.CONTROLS) if self.active else ""
         return f"BowedString({self.preset.name!r}, {values})"
 
 

@@ -30,7 +30,7 @@ def voice(name, rate):
 
 
 def control_rows():
-    return st.tuples(*[st.floats(p.min, p.max, allow_nan=False) for p in P.PARAMS])
+    return st.tuples(*[st.floats(p.min, p.max, allow_nan=False) for p in P.CONTROLS])
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])

@@ -1,0 +1,98 @@
+"""Engine events: what reaches ``Engine.process`` besides the audio buffer.
+
+An event is one row of a float64 array (so it crosses into a numba kernel, or
+a C callback, without conversion); columns:
+
+=========  ==================================================================
+offset     sample index inside the block where it applies
+kind       NOTE_ON, NOTE_OFF, PARAM, EXPRESSION, ALL_NOTES_OFF, ALL_SOUND_OFF
+channel    MIDI channel 0..15, or -1 (any / global)
+key        MIDI key 0..127, or -1
+note_id    host note id >= 0, or -1 (then notes are matched by channel + key)
+param      parameter id (PARAM) or expression id (EXPRESSION)
+value      velocity 0..1 (notes), parameter value in its unit, expression value
+=========  ==================================================================
+
+Ordering (deterministic, documented): events apply in order of offset; events
+with the same offset apply in the order they were added. An offset below 0
+applies at 0; an offset at or past the block end applies at the block's last
+sample (a host should not send them; nothing is dropped).
+
+Scope of PARAM: note_id >= 0 -> that note only; else channel >= 0 -> every
+note on that channel, and later notes on it; else global.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import ParameterError
+
+EV_OFFSET = 0
+EV_KIND = 1
+EV_CHANNEL = 2
+EV_KEY = 3
+EV_NOTE_ID = 4
+EV_PARAM = 5
+EV_VALUE = 6
+EV_FIELDS = 7
+
+NOTE_ON = 1
+NOTE_OFF = 2
+PARAM = 3
+EXPRESSION = 4
+ALL_NOTES_OFF = 5
+ALL_SOUND_OFF = 6
+
+# Note expressions (CLAP's names); values: pressure 0..1 (scales the bow force up
+# to the pressure_force_n parameter), brightness 0..1 (moves the bow from the
+# fingerboard end of its range toward the bridge), tuning in semitones.
+EXPR_PRESSURE = 0
+EXPR_BRIGHTNESS = 1
+EXPR_TUNING = 2
+EXPRESSIONS = {"pressure": EXPR_PRESSURE, "brightness": EXPR_BRIGHTNESS, "tuning": EXPR_TUNING}
+
+
+class EventBuffer:
+    """A preallocated list of events for one block; adding never allocates."""
+
+    def __init__(self, capacity: int = 1024):
+        self.data = np.zeros((capacity, EV_FIELDS))
+        self.count = 0
+
+    def clear(self) -> None:
+        self.count = 0
+
+    def _add(self, offset, kind, channel=-1, key=-1, note_id=-1, param=-1, value=0.0) -> None:
+        if self.count >= self.data.shape[0]:
+            raise ParameterError(f"event buffer full ({self.data.shape[0]} events per block)")
+        row = self.data[self.count]
+        row[EV_OFFSET] = offset
+        row[EV_KIND] = kind
+        row[EV_CHANNEL] = channel
+        row[EV_KEY] = key
+        row[EV_NOTE_ID] = note_id
+        row[EV_PARAM] = param
+        row[EV_VALUE] = value
+        self.count += 1
+
+    def note_on(self, offset, key, velocity, *, channel=0, note_id=-1):
+        self._add(offset, NOTE_ON, channel, key, note_id, -1, velocity)
+
+    def note_off(self, offset, key, *, channel=0, note_id=-1, velocity=0.0):
+        self._add(offset, NOTE_OFF, channel, key, note_id, -1, velocity)
+
+    def param(self, offset, param_id, value, *, channel=-1, note_id=-1, key=-1):
+        self._add(offset, PARAM, channel, key, note_id, param_id, value)
+
+    def expression(self, offset, expression_id, value, *, channel=0, key=-1, note_id=-1):
+        self._add(offset, EXPRESSION, channel, key, note_id, expression_id, value)
+
+    def all_notes_off(self, offset, *, channel=-1):
+        self._add(offset, ALL_NOTES_OFF, channel)
+
+    def all_sound_off(self, offset, *, channel=-1):
+        self._add(offset, ALL_SOUND_OFF, channel)
+
+    def rows(self) -> np.ndarray:
+        return self.data[: self.count]
