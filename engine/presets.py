@@ -36,7 +36,8 @@ from .errors import ParameterError, PresetError
 from .string import (StringSpec, density_from_tension, solid_density,
                      tension_from_density)
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 1          # a single string
+INSTRUMENT_VERSION = 2      # an instrument: strings (or poly voices), MIDI mapping, parameters
 PRESET_DIR = Path(__file__).resolve().parent.parent / "presets"
 MAX_BODY_MODES = 16
 
@@ -107,20 +108,45 @@ def resolve(name_or_path: str) -> Path:
 
 
 def load(name_or_path: str) -> Preset:
+    """A single string: a version-1 preset, or the lowest string of an instrument."""
+    data, source = _read(name_or_path)
+    return from_dict(data, source)
+
+
+def load_instrument(name_or_path: str):
+    """An instrument; a version-1 string preset migrates to a one-string instrument."""
+    data, source = _read(name_or_path)
+    return instrument_from_dict(data, source)
+
+
+def parse(text: str, source: str = "<preset>") -> Preset:
+    return from_dict(_loads(text, source), source)
+
+
+def _loads(text: str, source: str) -> dict:
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise PresetError(f"{source}:{_toml_line(exc)}: malformed TOML: {exc}") from None
+
+
+def _read(name_or_path: str) -> tuple[dict, str]:
     path = resolve(name_or_path)
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise PresetError(f"{path}: cannot read: {exc}") from None
-    return parse(text, str(path))
+    return _loads(text, str(path)), str(path)
 
 
-def parse(text: str, source: str = "<preset>") -> Preset:
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise PresetError(f"{source}:{_toml_line(exc)}: malformed TOML: {exc}") from None
-    return from_dict(data, source)
+def _version(data: dict, source: str) -> int:
+    version = data.get("version", FORMAT_VERSION)
+    if isinstance(version, bool) or not isinstance(version, int) or version not in (
+            FORMAT_VERSION, INSTRUMENT_VERSION):
+        raise PresetError(f"{source}: version = {version!r} is not supported; this Undertone "
+                          f"reads versions {FORMAT_VERSION} (string) and {INSTRUMENT_VERSION} "
+                          f"(instrument)")
+    return version
 
 
 def _toml_line(exc: Exception) -> str:
@@ -132,12 +158,11 @@ def _toml_line(exc: Exception) -> str:
 
 
 def from_dict(data: dict, source: str = "<preset>") -> Preset:
+    """A single-string preset; an instrument file gives its lowest string."""
+    if _version(data, source) == INSTRUMENT_VERSION:
+        return instrument_from_dict(data, source).strings[0]
     v = _Validator(source)
     v.keys(data, TOP_KEYS, "")
-    version = data.get("version", FORMAT_VERSION)
-    if isinstance(version, bool) or not isinstance(version, int) or version != FORMAT_VERSION:
-        raise PresetError(f"{source}: version = {version!r} is not supported; "
-                          f"this Undertone reads version {FORMAT_VERSION}")
     name = v.text(data, "name", default=Path(source).stem)
     description = v.text(data, "description", default="")
     for section in ("string", "loss", "friction"):
@@ -274,3 +299,119 @@ class _Validator:
             raise PresetError(f"{self.source}: {name} = {value:g} is out of range; "
                               f"allowed {lo:g} .. {hi:g} {unit}".rstrip())
         return value
+
+
+# --- version 2: instruments -------------------------------------------------------
+INSTRUMENT_TOP = ("version", "name", "description", "instrument", "friction", "body",
+                  "params", "strings", "midi", "demo")
+INSTRUMENT_FIELDS = ("mode", "voices", "release", "output", "mpe", "pitch_bend_range_semitones")
+STRING_TABLE_KEYS = ("name",) + tuple(STRING_FIELDS) + tuple(LOSS_FIELDS)
+DEMO_KEYS = ("file", "expect_pitch_hz", "expect_ratio", "expect_regime")
+
+
+def instrument_from_dict(data: dict, source: str = "<preset>"):
+    from .instrument import MODES, OUTPUTS, RELEASES, MAX_VOICES, Instrument
+
+    version = _version(data, source)
+    if version == FORMAT_VERSION:
+        return _migrate_v1(from_dict(data, source))
+    v = _Validator(source)
+    v.keys(data, INSTRUMENT_TOP, "")
+    name = v.text(data, "name", default=Path(source).stem)
+    description = v.text(data, "description", default="")
+    inst = data.get("instrument", {})
+    v.keys(inst, INSTRUMENT_FIELDS, "instrument")
+    mode = _choice(v, inst, "mode", MODES, "strings")
+    release = _choice(v, inst, "release", RELEASES, "lift")
+    output = _choice(v, inst, "output", OUTPUTS, "body")
+    voices = inst.get("voices", 1)
+    if isinstance(voices, bool) or not isinstance(voices, int) or not 1 <= voices <= MAX_VOICES:
+        raise PresetError(f"{source}: instrument.voices = {voices!r}; allowed 1 .. {MAX_VOICES}")
+    mpe = inst.get("mpe", False)
+    if not isinstance(mpe, bool):
+        raise PresetError(f"{source}: instrument.mpe must be true or false, got {mpe!r}")
+    bend = v.number(inst, "instrument", "pitch_bend_range_semitones",
+                    {"pitch_bend_range_semitones": (0.0, 48.0, "semitones")}, default=2.0)
+    if not isinstance(data.get("friction"), dict):
+        raise PresetError(f"{source}: missing table [friction]")
+    friction = _friction(v, data["friction"])
+    body = _body(v, data.get("body", {}))
+    params = _params(v, data.get("params", {}))
+    raw = data.get("strings")
+    if not isinstance(raw, list) or not raw:
+        raise PresetError(f"{source}: needs at least one [[strings]] table")
+    strings, names = [], []
+    for i, table in enumerate(raw):
+        where = f"strings[{i}]"
+        if not isinstance(table, dict):
+            raise PresetError(f"{source}: {where} must be a table")
+        v.keys(table, STRING_TABLE_KEYS, where)
+        s_part = {k: table[k] for k in STRING_FIELDS if k in table}
+        loss = {k: table[k] for k in LOSS_FIELDS if k in table}
+        spec = _string(_Validator(f"{source}: {where}"), s_part, loss)
+        names.append(str(table.get("name", f"string {i + 1}")))
+        bow = {k: params[k] for k in BOW_KEYS if k in params}
+        strings.append(Preset(f"{name}/{names[-1]}", description, spec, friction, body, bow,
+                              source))
+    order = sorted(range(len(strings)), key=lambda i: strings[i].string.f0_hz)
+    strings = [strings[i] for i in order]
+    names = [names[i] for i in order]
+    midi_map = _midi(data.get("midi", {}), source)
+    demo, expect = _demo(v, data.get("demo", {}), source)
+    return Instrument(name, description, tuple(strings), mode, voices, release, output, mpe,
+                      bend, params, midi_map, tuple(names), source, demo, expect)
+
+
+def _migrate_v1(pre: Preset):
+    """A version-1 string preset is a one-string instrument; [bow] becomes its parameters."""
+    from .instrument import Instrument
+
+    return Instrument(pre.name, pre.description, (pre,), params=dict(pre.bow),
+                      string_names=(pre.name,), source=pre.source)
+
+
+def _choice(v, table, key, allowed, default):
+    value = table.get(key, default)
+    if value not in allowed:
+        raise PresetError(f"{v.source}: instrument.{key} = {value!r}; allowed: "
+                          f"{', '.join(allowed)}")
+    return value
+
+
+def _params(v, table: dict) -> dict:
+    if not isinstance(table, dict):
+        raise PresetError(f"{v.source}: params must be a table")
+    out = {}
+    for key, value in table.items():
+        if key not in P.BY_KEY:
+            raise PresetError(f"{v.source}: unknown parameter params.{key}; known: "
+                              f"{', '.join(P.BY_KEY)}")
+        try:
+            out[key] = P.param(key).check(value, where=f"{v.source}: params")
+        except ParameterError as exc:
+            raise PresetError(str(exc)) from None
+    return out
+
+
+def _midi(table, source):
+    if not isinstance(table, dict):
+        raise PresetError(f"{source}: midi must be a table")
+    for key in table:
+        if key != "map":
+            raise PresetError(f"{source}: unknown field midi.{key}; allowed: map")
+    if "map" not in table:
+        return ()
+    from .midi import parse_mappings
+
+    return tuple(parse_mappings(table["map"], source))
+
+
+def _demo(v, table, source):
+    if not isinstance(table, dict):
+        raise PresetError(f"{source}: demo must be a table")
+    v.keys(table, DEMO_KEYS, "demo")
+    file = table.get("file", "")
+    if not isinstance(file, str):
+        raise PresetError(f"{source}: demo.file must be a path, got {file!r}")
+    expect = {k: table[k] for k in DEMO_KEYS[1:] if k in table}
+    return file, expect

@@ -46,25 +46,7 @@ class BowedString:
         """[main-thread, inactive] Allocate state for ``max_block`` frames and warm kernels."""
         fs = float(sample_rate_hz)
         s = self.preset.string
-        f = self.preset.friction
-        sigma0, sigma1 = s.loss_rates()
-        phys = np.zeros(K.N_PHYS)
-        phys[K.P_LEN] = s.length_m
-        phys[K.P_F1] = s.f0_hz
-        phys[K.P_TENSION] = s.tension_n
-        phys[K.P_MU] = s.linear_density_kg_m
-        phys[K.P_B] = s.inharmonicity
-        phys[K.P_SIG0] = sigma0
-        phys[K.P_SIG1] = sigma1
-        phys[K.P_FS] = fs
-        phys[K.P_FCUT] = cutoff_hz(fs)
-        phys[K.P_MUS] = f.mu_s
-        phys[K.P_MUD] = f.mu_d
-        phys[K.P_V0] = f.v0_mps
-        phys[K.P_LAW] = f.law_index
-        phys[K.P_TAPER] = BRIDGE_TAPER_START
-        phys[K.P_BODY_DIRECT] = self.preset.body.direct
-        phys[K.P_BETA_MAX] = BETA_EFFECTIVE_MAX
+        phys = build_phys(self.preset, fs)
         self.phys = phys
         mmax = max(s.mode_count(fs), 1)
         self.coef = np.zeros((K.N_COEF, mmax))
@@ -72,7 +54,7 @@ class BowedString:
         self.ist = np.zeros(K.N_IST, dtype=np.int64)
         self.fst = np.zeros(K.N_FST)
         self.ctl = np.array(P.defaults(), dtype=np.float64)
-        self.alpha = np.array([_one_pole(p.smoothing_ms, fs) for p in P.CONTROLS])
+        self.alpha = smoothing_coefficients(fs)
         self.body = body_mod.design(self.preset.body, fs)
         self.body_state = np.zeros((self.body.shape[0], 2))
         self.targets = np.zeros((max_block, P.N_CONTROLS))
@@ -122,9 +104,9 @@ class BowedString:
         ``probe_stick`` (first ``n`` entries).
         """
         K.process_block(n, self.phys, self.coef, self.q, self.ist, self.fst, self.ctl,
-                        self.alpha, self.targets, self.body, self.body_state,
+                        self.alpha, self.targets, 1, self.body, self.body_state,
                         1.0 / BODY_FULL_SCALE_N, 1.0 / BRIDGE_FULL_SCALE_N,
-                        self.out_body, self.out_bridge, self.probe_v, self.probe_stick,
+                        self.out_body, self.out_bridge, False, self.probe_v, self.probe_stick,
                         self.snapshot_every, self.snap, self.snap_len)
 
     # --- inspection ------------------------------------------------------------
@@ -170,6 +152,35 @@ class BowedString:
     def __repr__(self) -> str:
         values = ", ".join(f"{p.key}={self.ctl[p.id]:.4g}" for p in P.CONTROLS) if self.active else ""
         return f"BowedString({self.preset.name!r}, {values})"
+
+
+def build_phys(preset: Preset, sample_rate_hz: float) -> np.ndarray:
+    """The kernel's per-string constants (string_modal.P_*) for a preset at a rate."""
+    s = preset.string
+    f = preset.friction
+    sigma0, sigma1 = s.loss_rates()
+    phys = np.zeros(K.N_PHYS)
+    phys[K.P_LEN] = s.length_m
+    phys[K.P_F1] = s.f0_hz
+    phys[K.P_TENSION] = s.tension_n
+    phys[K.P_MU] = s.linear_density_kg_m
+    phys[K.P_B] = s.inharmonicity
+    phys[K.P_SIG0] = sigma0
+    phys[K.P_SIG1] = sigma1
+    phys[K.P_FS] = sample_rate_hz
+    phys[K.P_FCUT] = cutoff_hz(sample_rate_hz)
+    phys[K.P_MUS] = f.mu_s
+    phys[K.P_MUD] = f.mu_d
+    phys[K.P_V0] = f.v0_mps
+    phys[K.P_LAW] = f.law_index
+    phys[K.P_TAPER] = BRIDGE_TAPER_START
+    phys[K.P_BODY_DIRECT] = preset.body.direct
+    phys[K.P_BETA_MAX] = BETA_EFFECTIVE_MAX
+    return phys
+
+
+def smoothing_coefficients(sample_rate_hz: float) -> np.ndarray:
+    return np.array([_one_pole(p.smoothing_ms, sample_rate_hz) for p in P.CONTROLS])
 
 
 def _one_pole(time_ms: float, sample_rate_hz: float) -> float:

@@ -246,15 +246,17 @@ def clear_state(q, body_state, ist):
 
 
 @njit(**KERNEL)
-def process_block(n, phys, coef, q, ist, fst, ctl, alpha, targets,
+def process_block(n, phys, coef, q, ist, fst, ctl, alpha, targets, t_stride,
                   body, body_state, body_scale, bridge_scale,
-                  out_body, out_bridge, probe_v, probe_stick,
+                  out_body, out_bridge, accumulate, probe_v, probe_stick,
                   snap_every, snap, snap_len):
-    """Advance one string ``n`` samples.
+    """Advance one string ``n`` samples; returns the peak |output| (full scale).
 
-    targets[i, c]: the value control c should move toward at sample i (the
-    caller holds values between events). Writes ``out_body``, ``out_bridge``
-    (full-scale floats), ``probe_v`` (bow-point string velocity, m/s) and
+    targets[i * t_stride, c]: the value control c moves toward at sample i
+    (t_stride 0: one row for the whole call, as the engine does between
+    events; 1: a row per sample, as gestures do). Writes (or, with
+    ``accumulate``, adds to) ``out_body`` and ``out_bridge`` (full-scale
+    floats), and writes ``probe_v`` (bow-point string velocity, m/s) and
     ``probe_stick`` (1 stick, 0 slip or bow off) for samples 0..n-1.
     Every ``snap_every`` samples (0: never) the modal state is copied into the
     next row of ``snap``, with the vibrating length and bow distance (m) in
@@ -268,9 +270,11 @@ def process_block(n, phys, coef, q, ist, fst, ctl, alpha, targets,
     law = int(phys[P_LAW])
     direct = phys[P_BODY_DIRECT]
     nbody = body.shape[0]
+    peak = 0.0
     for i in range(n):
+        row = i * t_stride
         for c in range(N_CTL):
-            ctl[c] += alpha[c] * (targets[i, c] - ctl[c])
+            ctl[c] += alpha[c] * (targets[row, c] - ctl[c])
         if ist[I_COUNTER] % CONTROL_TICK == 0 or ist[I_DIRTY] == 1:
             _control_tick(phys, coef, q, ist, fst, ctl)
         par = ist[I_PARITY]
@@ -316,19 +320,27 @@ def process_block(n, phys, coef, q, ist, fst, ctl, alpha, targets,
             f_str = 0.0
         gain = fst[F_GAIN] + GAIN_ALPHA * (fst[F_GAIN_TGT] - fst[F_GAIN])
         fst[F_GAIN] = gain
-        out_bridge[i] = soft_limit(gain * bridge_scale * bridge)
-        out_body[i] = soft_limit(gain * body_scale * yb)
+        ob = soft_limit(gain * bridge_scale * bridge)
+        oy = soft_limit(gain * body_scale * yb)
+        if accumulate:
+            out_bridge[i] += ob
+            out_body[i] += oy
+        else:
+            out_bridge[i] = ob
+            out_body[i] = oy
+        peak = max(peak, abs(ob), abs(oy))
         probe_v[i] = vfree + fst[F_Y] * f_str
         probe_stick[i] = sticking
         if snap_every > 0 and ist[I_COUNTER] % snap_every == 0 and ist[I_SNAP] < snap.shape[0]:
-            row = ist[I_SNAP]
+            srow = ist[I_SNAP]
             now = q[ist[I_PARITY]]
             for j in range(snap.shape[1]):
-                snap[row, j] = now[j]
-            snap_len[row, 0] = fst[F_LVIB]
-            snap_len[row, 1] = fst[F_XB]
-            ist[I_SNAP] = row + 1
+                snap[srow, j] = now[j]
+            snap_len[srow, 0] = fst[F_LVIB]
+            snap_len[srow, 1] = fst[F_XB]
+            ist[I_SNAP] = srow + 1
         ist[I_COUNTER] += 1
+    return peak
 
 
 @njit(**KERNEL)

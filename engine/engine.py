@@ -1,0 +1,192 @@
+"""The plugin-style engine: one object for offline rendering, real-time playing and hosts.
+
+Lifecycle and threads follow CLAP:
+
+- ``Engine(instrument)`` [main-thread]: no audio work, no allocation of audio state.
+- ``activate(sample_rate_hz, max_block, channels)`` [main-thread, inactive]:
+  allocates every array and compiles (or loads from cache) and warms every kernel.
+- ``process(out, events)`` [audio-thread, active]: fills ``out`` (float32,
+  frames x channels, 0 <= frames <= max_block), applying each event at its
+  sample offset. One compiled call; never allocates.
+- ``reset()`` [main-thread or audio-thread, active]: silences every voice,
+  keeps the parameters.
+- ``deactivate()`` [main-thread, active]: releases the audio state.
+
+Events: see ``engine.events`` (ordering and scope rules are documented there).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import body as body_mod
+from . import params as P
+from .errors import ParameterError
+from .events import EV_FIELDS, EventBuffer
+from .instrument import Instrument
+from .kernels import engine_block as EB
+from .kernels import string_modal as K
+from .voice import BODY_FULL_SCALE_N, BRIDGE_FULL_SCALE_N, build_phys, smoothing_coefficients
+
+CHORD_WINDOW_S = 0.03      # notes starting within 30 ms are one chord (double stop)
+MAX_STOP_SEMITONES = 48.0
+LEGATO_STOP_SEMITONES = 12.0
+IDLE_LEVEL_FS = 1e-5       # -100 dBFS: a released voice below this for a block goes idle
+MIDI_CHANNELS = 16
+
+
+class Engine:
+    """Bowed strings driven by events. See the module docstring for the lifecycle."""
+
+    def __init__(self, instrument: Instrument):
+        self.instrument = instrument
+        self.active = False
+        self.sample_rate_hz = 0.0
+        self.max_block = 0
+        self.channels = 0
+        self.gparam = np.array(P.all_defaults(), dtype=np.float64)
+        for key, value in instrument.params.items():
+            self.gparam[P.param(key).id] = value
+
+    # --- lifecycle ---------------------------------------------------------
+    def activate(self, sample_rate_hz: float, max_block: int, channels: int = 2,
+                 max_events: int = 1024) -> None:
+        """[main-thread, inactive] Allocate everything and warm the kernels."""
+        if self.active:
+            raise ParameterError("engine is already active; deactivate() first")
+        if not (isinstance(max_block, int) and 1 <= max_block <= 65536):
+            raise ParameterError(f"max_block {max_block!r} is not allowed; use 1 .. 65536")
+        if not (isinstance(channels, int) and 1 <= channels <= 64):
+            raise ParameterError(f"channels {channels!r} is not allowed; use 1 .. 64")
+        fs = float(sample_rate_hz)
+        strings = self.instrument.voice_strings()
+        nv = len(strings)
+        mmax = max(max(p.string.mode_count(fs) for p in strings), 1)
+        designs = [body_mod.design(p.body, fs) for p in strings]
+        nb = max(d.shape[0] for d in designs)
+        self.phys = np.stack([build_phys(p, fs) for p in strings])
+        self.coef = np.zeros((nv, K.N_COEF, mmax))
+        self.q = np.zeros((nv, 2, mmax))
+        self.ist = np.zeros((nv, K.N_IST), dtype=np.int64)
+        self.fst = np.zeros((nv, K.N_FST))
+        self.ctl = np.zeros((nv, K.N_CTL))
+        self.tgt = np.zeros((nv, K.N_CTL))
+        self.alpha = smoothing_coefficients(fs)
+        self.body = np.zeros((nv, nb, K.N_BODY_COEF))
+        for v, d in enumerate(designs):
+            self.body[v, : d.shape[0]] = d
+        self.body_state = np.zeros((nv, nb, 2))
+        self.vinfo = np.zeros((nv, EB.N_VINFO), dtype=np.int64)
+        self.vflt = np.zeros((nv, EB.N_VFLT))
+        self.vflt[:, EB.VF_OPEN_KEY] = [_midi_key(p.string.f0_hz) for p in strings]
+        self.vparam = np.full((nv, P.N_PARAMS), np.nan)
+        self.chparam = np.full((MIDI_CHANNELS, P.N_PARAMS), np.nan)
+        self.eng = np.zeros(EB.N_ENG, dtype=np.int64)
+        self.eng[EB.E_MODE] = EB.MODE_POLY if self.instrument.mode == "poly" else EB.MODE_STRINGS
+        self.eng[EB.E_RELEASE] = EB.RELEASE_STOP if self.instrument.release == "stop" else \
+            EB.RELEASE_LIFT
+        self.eng[EB.E_OUTPUT] = 1 if self.instrument.output == "bridge" else 0
+        self.eng[EB.E_VOICES] = nv
+        self.efl = np.zeros(EB.N_EFL)
+        self.efl[EB.F_CHORD_SAMPLES] = CHORD_WINDOW_S * fs
+        self.efl[EB.F_MAX_STOP] = MAX_STOP_SEMITONES
+        self.efl[EB.F_LEGATO_STOP] = LEGATO_STOP_SEMITONES
+        self.efl[EB.F_IDLE_LEVEL] = IDLE_LEVEL_FS
+        self.pmin = np.array([p.min for p in P.PARAMS])
+        self.pmax = np.array([p.max for p in P.PARAMS])
+        self.mix_body = np.zeros(max_block)
+        self.mix_bridge = np.zeros(max_block)
+        self.probe_v = np.zeros((nv, max_block))
+        self.probe_stick = np.zeros((nv, max_block), dtype=np.uint8)
+        self.snap = np.zeros((1, mmax))
+        self.snap_len = np.zeros((1, 2))
+        self.order = np.zeros(max_events, dtype=np.int64)
+        self.no_events = np.zeros((1, EV_FIELDS))
+        self.sample_rate_hz = fs
+        self.max_block = max_block
+        self.channels = channels
+        self.max_events = max_events
+        self._init_voices()
+        self.active = True
+        self._warm()
+
+    def _init_voices(self) -> None:
+        for v in range(self.ctl.shape[0]):
+            self.ctl[v, : K.N_CTL] = self.gparam[: K.N_CTL]
+            self.ctl[v, P.BOW_CONTACT] = 0.0
+            self.tgt[v] = self.ctl[v]
+            self.fst[v, K.F_GAIN] = self.fst[v, K.F_GAIN_TGT] = 1.0
+            K.update_modes(self.phys[v], self.coef[v], self.ist[v], self.fst[v],
+                           self.ctl[v, P.PITCH], self.ctl[v, P.BOW_BETA])
+
+    def _warm(self) -> None:
+        out = np.zeros((1, self.channels), dtype=np.float32)
+        self.process(out[:0], None)
+        self.reset()
+
+    def deactivate(self) -> None:
+        """[main-thread, active] Free the audio state."""
+        self.active = False
+
+    def reset(self) -> None:
+        """[main-thread or audio-thread, active] Silence every voice; parameters are kept."""
+        for v in range(self.ctl.shape[0]):
+            EB.silence_voice(v, self.vinfo, self.q, self.body_state, self.ist, self.ctl)
+            self.ist[v, K.I_COUNTER] = 0
+        self.vparam[:] = np.nan
+        self.eng[EB.E_SAMPLE] = 0
+        self.eng[EB.E_SERIAL] = 0
+
+    # --- audio ------------------------------------------------------------------
+    def process(self, out: np.ndarray, events=None) -> None:
+        """[audio-thread, active] Fill ``out`` (frames x channels float32) from ``events``.
+
+        ``events`` is an ``EventBuffer``, an (n, 7) float64 array of event rows,
+        or None.
+        """
+        frames = out.shape[0]
+        if isinstance(events, EventBuffer):
+            rows, n = events.data, events.count
+        elif events is None:
+            rows, n = self.no_events, 0
+        else:
+            rows, n = events, events.shape[0]
+        if n > self.order.shape[0]:
+            raise ParameterError(f"{n} events in one block; at most {self.order.shape[0]}")
+        EB.engine_process(frames, out, rows, n, self.order, self.phys, self.coef, self.q,
+                          self.ist, self.fst, self.ctl, self.tgt, self.alpha, self.body,
+                          self.body_state, 1.0 / BODY_FULL_SCALE_N, 1.0 / BRIDGE_FULL_SCALE_N,
+                          self.vinfo, self.vflt, self.vparam, self.chparam, self.gparam,
+                          self.eng, self.efl, self.pmin, self.pmax, self.mix_body,
+                          self.mix_bridge, self.probe_v, self.probe_stick, self.snap,
+                          self.snap_len)
+
+    # --- parameters ---------------------------------------------------------------
+    def set_param(self, key, value) -> None:
+        """[main-thread] Set a global parameter now (between blocks)."""
+        p = P.param(key) if isinstance(key, str) else P.PARAMS[int(key)]
+        self.gparam[p.id] = p.check(value)
+        self.chparam[:, p.id] = np.nan
+
+    def param(self, key) -> float:
+        p = P.param(key) if isinstance(key, str) else P.PARAMS[int(key)]
+        return float(self.gparam[p.id])
+
+    def params(self) -> dict:
+        return {p.key: float(self.gparam[p.id]) for p in P.PARAMS}
+
+    @property
+    def voice_states(self) -> np.ndarray:
+        return self.vinfo[:, EB.V_STATE].copy()
+
+    def sounding_voices(self) -> int:
+        return int(np.count_nonzero(self.vinfo[:, EB.V_STATE] != EB.IDLE))
+
+    def __repr__(self) -> str:
+        values = ", ".join(f"{p.key}={self.gparam[p.id]:.4g}" for p in P.PARAMS)
+        return (f"Engine({self.instrument.name!r}, {self.instrument.mode}, "
+                f"{self.instrument.voice_count} voices, {values})")
+
+
+def _midi_key(freq_hz: float) -> float:
+    return 69.0 + 12.0 * np.log2(freq_hz / 440.0)

@@ -1,0 +1,383 @@
+"""One engine block as a single compiled call: events, voice allocation, strings, mix.
+
+This is the engine's per-block work (``Engine.process``) compiled into one
+function, so that an audio callback -- even one that never takes the GIL --
+makes exactly one call per block. It splits the block at event offsets, applies
+each event at its sample (note on/off with string or voice assignment,
+parameter changes at global / channel / note scope, note expressions, all
+notes/sound off), and advances every sounding string with
+``string_modal.process_block``.
+
+All arrays are owned by ``engine.engine.Engine``; nothing here allocates.
+"""
+
+import math
+
+import numpy as np
+from numba import njit
+
+from ._flags import KERNEL
+from . import string_modal as S
+
+# --- event columns and kinds (same numbers as engine.events) ---------------------
+EV_OFFSET = 0
+EV_KIND = 1
+EV_CHANNEL = 2
+EV_KEY = 3
+EV_NOTE_ID = 4
+EV_PARAM = 5
+EV_VALUE = 6
+NOTE_ON = 1
+NOTE_OFF = 2
+PARAM = 3
+EXPRESSION = 4
+ALL_NOTES_OFF = 5
+ALL_SOUND_OFF = 6
+EXPR_PRESSURE = 0
+EXPR_BRIGHTNESS = 1
+EXPR_TUNING = 2
+
+# --- parameter ids (same numbers as engine.params) ---------------------------------
+P_FORCE = 0
+P_SPEED = 1
+P_BETA = 2
+P_PITCH = 3
+P_CONTACT = 4
+P_GAIN = 5
+P_BEND = 6
+P_DIRECTION = 7
+P_VEL_SENS = 8
+P_PRESSURE_FORCE = 9
+
+# --- vinfo: per-voice integers ---------------------------------------------------------
+V_STATE = 0        # IDLE, HELD or RELEASED
+V_NOTE_ID = 1
+V_KEY = 2
+V_CHANNEL = 3
+V_SERIAL = 4       # note-on serial number (age)
+V_START = 5        # absolute sample of the note-on
+N_VINFO = 6
+IDLE = 0
+HELD = 1
+RELEASED = 2
+
+# --- vflt: per-voice floats ---------------------------------------------------------------
+VF_VELOCITY = 0
+VF_PRESSURE = 1    # -1: not set
+VF_BRIGHT = 2      # -1: not set
+VF_TUNING = 3      # semitones
+VF_OPEN_KEY = 4    # fractional MIDI key of the open string
+VF_PEAK = 5        # peak |output| in the last block
+N_VFLT = 6
+
+# --- eng: engine integers; efl: engine floats -----------------------------------------------
+E_MODE = 0         # MODE_STRINGS or MODE_POLY
+E_RELEASE = 1      # RELEASE_LIFT or RELEASE_STOP
+E_OUTPUT = 2       # 0 body, 1 bridge
+E_SERIAL = 3       # note-ons so far
+E_SAMPLE = 4       # samples processed since reset
+E_VOICES = 5       # voices in use
+N_ENG = 6
+MODE_STRINGS = 0
+MODE_POLY = 1
+RELEASE_LIFT = 0
+RELEASE_STOP = 1
+
+F_CHORD_SAMPLES = 0    # notes starting this close together are a chord (double stop)
+F_MAX_STOP = 1         # semitones a string can be stopped
+F_LEGATO_STOP = 2      # a legato line stays on its string up to this stop
+F_IDLE_LEVEL = 3       # a released voice quieter than this (full scale) goes idle
+N_EFL = 4
+
+BRIGHT_BETA_FAR = 0.25     # brightness 0: the bow this far from the bridge (beta)
+BRIGHT_BETA_NEAR = 0.03    # brightness 1: this close
+
+
+@njit(**KERNEL)
+def effective(v, pid, vinfo, vparam, chparam, gparam):
+    """A parameter's value for voice v: note scope, else channel scope, else global."""
+    val = vparam[v, pid]
+    if not math.isnan(val):
+        return val
+    ch = vinfo[v, V_CHANNEL]
+    if 0 <= ch < chparam.shape[0]:
+        val = chparam[ch, pid]
+        if not math.isnan(val):
+            return val
+    return gparam[pid]
+
+
+@njit(**KERNEL)
+def compose(v, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax):
+    """Kernel control targets of voice v from its note, its expressions and the parameters."""
+    held = vinfo[v, V_STATE] == HELD
+    s = effective(v, P_VEL_SENS, vinfo, vparam, chparam, gparam)
+    vel_gain = 1.0 - s + 2.0 * s * vflt[v, VF_VELOCITY]
+    force = effective(v, P_FORCE, vinfo, vparam, chparam, gparam)
+    if vflt[v, VF_PRESSURE] >= 0.0:
+        force = vflt[v, VF_PRESSURE] * effective(v, P_PRESSURE_FORCE, vinfo, vparam, chparam,
+                                                 gparam)
+    direction = effective(v, P_DIRECTION, vinfo, vparam, chparam, gparam)
+    sign = -1.0 if direction < 0.0 else 1.0
+    speed = sign * effective(v, P_SPEED, vinfo, vparam, chparam, gparam) * vel_gain
+    beta = effective(v, P_BETA, vinfo, vparam, chparam, gparam)
+    if vflt[v, VF_BRIGHT] >= 0.0:
+        b = vflt[v, VF_BRIGHT]
+        beta = BRIGHT_BETA_FAR + (BRIGHT_BETA_NEAR - BRIGHT_BETA_FAR) * b
+    pitch = (vinfo[v, V_KEY] + effective(v, P_BEND, vinfo, vparam, chparam, gparam)
+             + vflt[v, VF_TUNING] - vflt[v, VF_OPEN_KEY])
+    contact = 1.0
+    if not held:
+        if eng[E_RELEASE] == RELEASE_LIFT:
+            contact = 0.0
+        else:
+            speed = 0.0
+    tgt[v, P_FORCE] = force * vel_gain
+    tgt[v, P_SPEED] = speed
+    tgt[v, P_BETA] = beta
+    tgt[v, P_PITCH] = pitch
+    tgt[v, P_CONTACT] = contact
+    tgt[v, P_GAIN] = effective(v, P_GAIN, vinfo, vparam, chparam, gparam)
+    for c in range(S.N_CTL):
+        tgt[v, c] = min(max(tgt[v, c], pmin[c]), pmax[c])
+
+
+@njit(**KERNEL)
+def find_note(note_id, channel, key, vinfo, want_state):
+    """Voice holding the note (by id when given, else channel + key), or -1."""
+    for v in range(vinfo.shape[0]):
+        if vinfo[v, V_STATE] != want_state:
+            continue
+        if note_id >= 0:
+            if vinfo[v, V_NOTE_ID] == note_id:
+                return v
+        elif vinfo[v, V_KEY] == key and (channel < 0 or vinfo[v, V_CHANNEL] == channel):
+            return v
+    return -1
+
+
+@njit(**KERNEL)
+def allocate_poly(vinfo, nvoices):
+    """Free voice first, else the oldest released, else the oldest held."""
+    best = -1
+    for want in (IDLE, RELEASED, HELD):
+        for v in range(nvoices):
+            if vinfo[v, V_STATE] == want:
+                if want == IDLE:
+                    return v
+                if best < 0 or vinfo[v, V_SERIAL] < vinfo[best, V_SERIAL]:
+                    best = v
+        if best >= 0:
+            return best
+    return 0
+
+
+@njit(**KERNEL)
+def allocate_string(key, now, vinfo, vflt, efl, nstrings):
+    """The string a violinist would use for ``key``.
+
+    First position: the string with the smallest stop >= 0. A legato line (a
+    held note older than a chord) stays on its string while the stop is small.
+    A double stop (notes starting together) takes the next free string that
+    reaches the note. An occupied string is otherwise reused: a finger change.
+    Returns -1 if no string reaches the note.
+    """
+    chord = efl[F_CHORD_SAMPLES]
+    # Legato: the most recent held note, if it began before this chord window.
+    last = -1
+    for v in range(nstrings):
+        if vinfo[v, V_STATE] == HELD and (last < 0 or vinfo[v, V_SERIAL] > vinfo[last, V_SERIAL]):
+            last = v
+    if last >= 0 and now - vinfo[last, V_START] > chord:
+        stop = key - vflt[last, VF_OPEN_KEY]
+        if -0.1 <= stop <= efl[F_LEGATO_STOP]:
+            return last
+    best = -1
+    best_stop = 1e9
+    for v in range(nstrings):
+        stop = key - vflt[v, VF_OPEN_KEY]
+        if -0.1 <= stop <= efl[F_MAX_STOP] and stop < best_stop:
+            best, best_stop = v, stop
+    if best < 0:
+        return -1
+    busy_in_chord = (vinfo[best, V_STATE] == HELD and now - vinfo[best, V_START] <= chord)
+    if not busy_in_chord:
+        return best
+    # Double stop: the free-est string with the next-smallest stop.
+    alt = -1
+    alt_stop = 1e9
+    for v in range(nstrings):
+        stop = key - vflt[v, VF_OPEN_KEY]
+        if v == best or not (-0.1 <= stop <= efl[F_MAX_STOP]):
+            continue
+        in_chord = vinfo[v, V_STATE] == HELD and now - vinfo[v, V_START] <= chord
+        if not in_chord and stop < alt_stop:
+            alt, alt_stop = v, stop
+    return alt if alt >= 0 else best
+
+
+@njit(**KERNEL)
+def start_note(v, ev, now, vinfo, vflt, vparam, eng, q, body_state, ist, fst, ctl):
+    was = vinfo[v, V_STATE]
+    eng[E_SERIAL] += 1
+    vinfo[v, V_STATE] = HELD
+    vinfo[v, V_NOTE_ID] = int(ev[EV_NOTE_ID])
+    vinfo[v, V_KEY] = int(ev[EV_KEY])
+    vinfo[v, V_CHANNEL] = int(ev[EV_CHANNEL])
+    vinfo[v, V_SERIAL] = eng[E_SERIAL]
+    vinfo[v, V_START] = now
+    vflt[v, VF_VELOCITY] = min(max(ev[EV_VALUE], 0.0), 1.0)
+    vflt[v, VF_PRESSURE] = -1.0
+    vflt[v, VF_BRIGHT] = -1.0
+    vflt[v, VF_TUNING] = 0.0
+    vparam[v, :] = np.nan
+    return was
+
+
+@njit(**KERNEL)
+def silence_voice(v, vinfo, q, body_state, ist, ctl):
+    vinfo[v, V_STATE] = IDLE
+    S.clear_state(q[v], body_state[v], ist[v])
+    ctl[v, P_CONTACT] = 0.0
+    ist[v, S.I_DIRTY] = 1
+
+
+@njit(**KERNEL)
+def apply_event(ev, now, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax,
+                q, body_state, ist, fst, ctl):
+    kind = int(ev[EV_KIND])
+    nv = eng[E_VOICES]
+    if kind == NOTE_ON:
+        if eng[E_MODE] == MODE_POLY:
+            v = allocate_poly(vinfo, nv)
+        else:
+            v = allocate_string(ev[EV_KEY], now, vinfo, vflt, efl, nv)
+        if v < 0:
+            return
+        was = start_note(v, ev, now, vinfo, vflt, vparam, eng, q, body_state, ist, fst, ctl)
+        compose(v, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax)
+        if was == IDLE:
+            # A fresh stroke: the finger and bow are placed, not slid there.
+            for c in (P_FORCE, P_SPEED, P_BETA, P_PITCH, P_GAIN):
+                ctl[v, c] = tgt[v, c]
+            ctl[v, P_CONTACT] = 0.0
+            ist[v, S.I_DIRTY] = 1
+    elif kind == NOTE_OFF:
+        v = find_note(int(ev[EV_NOTE_ID]), int(ev[EV_CHANNEL]), int(ev[EV_KEY]), vinfo, HELD)
+        if v >= 0:
+            vinfo[v, V_STATE] = RELEASED
+            compose(v, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax)
+    elif kind == PARAM:
+        pid = int(ev[EV_PARAM])
+        if pid < 0 or pid >= gparam.shape[0]:
+            return
+        value = min(max(ev[EV_VALUE], pmin[pid]), pmax[pid])
+        note_id = int(ev[EV_NOTE_ID])
+        ch = int(ev[EV_CHANNEL])
+        if note_id >= 0:
+            v = find_note(note_id, -1, -1, vinfo, HELD)
+            if v < 0:
+                v = find_note(note_id, -1, -1, vinfo, RELEASED)
+            if v >= 0:
+                vparam[v, pid] = value
+        elif 0 <= ch < chparam.shape[0]:
+            chparam[ch, pid] = value
+        else:
+            gparam[pid] = value
+            chparam[:, pid] = np.nan
+        for v in range(nv):
+            if vinfo[v, V_STATE] != IDLE:
+                compose(v, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax)
+    elif kind == EXPRESSION:
+        v = find_note(int(ev[EV_NOTE_ID]), int(ev[EV_CHANNEL]), int(ev[EV_KEY]), vinfo, HELD)
+        if v < 0:
+            return
+        e = int(ev[EV_PARAM])
+        if e == EXPR_PRESSURE:
+            vflt[v, VF_PRESSURE] = min(max(ev[EV_VALUE], 0.0), 1.0)
+        elif e == EXPR_BRIGHTNESS:
+            vflt[v, VF_BRIGHT] = min(max(ev[EV_VALUE], 0.0), 1.0)
+        elif e == EXPR_TUNING:
+            vflt[v, VF_TUNING] = min(max(ev[EV_VALUE], -48.0), 48.0)
+        compose(v, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax)
+    elif kind == ALL_NOTES_OFF or kind == ALL_SOUND_OFF:
+        ch = int(ev[EV_CHANNEL])
+        for v in range(nv):
+            if vinfo[v, V_STATE] == IDLE or (ch >= 0 and vinfo[v, V_CHANNEL] != ch):
+                continue
+            if kind == ALL_SOUND_OFF:
+                silence_voice(v, vinfo, q, body_state, ist, ctl)
+            elif vinfo[v, V_STATE] == HELD:
+                vinfo[v, V_STATE] = RELEASED
+            compose(v, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax)
+
+
+@njit(**KERNEL)
+def sort_events(events, n, order):
+    """Stable insertion sort of event indices by offset (n is small; no allocation)."""
+    for i in range(n):
+        order[i] = i
+    for i in range(1, n):
+        j = i
+        while j > 0 and events[order[j - 1], EV_OFFSET] > events[order[j], EV_OFFSET]:
+            order[j - 1], order[j] = order[j], order[j - 1]
+            j -= 1
+
+
+@njit(**KERNEL)
+def run_voices(start, n, phys, coef, q, ist, fst, ctl, tgt, alpha, body, body_state,
+               body_scale, bridge_scale, vinfo, vflt, eng, mix_body, mix_bridge,
+               probe_v, probe_stick, snap, snap_len):
+    if n <= 0:
+        return
+    for v in range(eng[E_VOICES]):
+        if vinfo[v, V_STATE] == IDLE:
+            continue
+        peak = S.process_block(
+            n, phys[v], coef[v], q[v], ist[v], fst[v], ctl[v], alpha, tgt[v:v + 1], 0,
+            body[v], body_state[v], body_scale, bridge_scale,
+            mix_body[start:start + n], mix_bridge[start:start + n], True,
+            probe_v[v, start:start + n], probe_stick[v, start:start + n], 0, snap, snap_len)
+        vflt[v, VF_PEAK] = max(vflt[v, VF_PEAK], peak)
+
+
+@njit(**KERNEL)
+def engine_process(frames, out, events, n_events, order, phys, coef, q, ist, fst, ctl, tgt,
+                   alpha, body, body_state, body_scale, bridge_scale, vinfo, vflt, vparam,
+                   chparam, gparam, eng, efl, pmin, pmax, mix_body, mix_bridge, probe_v,
+                   probe_stick, snap, snap_len):
+    """Fill ``out[:frames, :]`` (float32) applying ``events[:n_events]`` at their offsets."""
+    mix_body[:frames] = 0.0
+    mix_bridge[:frames] = 0.0
+    for v in range(eng[E_VOICES]):
+        vflt[v, VF_PEAK] = 0.0
+    sort_events(events, n_events, order)
+    pos = 0
+    for i in range(n_events):
+        ev = events[order[i]]
+        off = int(ev[EV_OFFSET])
+        if off < 0:
+            off = 0
+        if off > frames - 1:
+            off = frames - 1 if frames > 0 else 0
+        if off > pos:
+            run_voices(pos, off - pos, phys, coef, q, ist, fst, ctl, tgt, alpha, body,
+                       body_state, body_scale, bridge_scale, vinfo, vflt, eng, mix_body,
+                       mix_bridge, probe_v, probe_stick, snap, snap_len)
+            pos = off
+        apply_event(ev, eng[E_SAMPLE] + off, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl,
+                    pmin, pmax, q, body_state, ist, fst, ctl)
+    run_voices(pos, frames - pos, phys, coef, q, ist, fst, ctl, tgt, alpha, body, body_state,
+               body_scale, bridge_scale, vinfo, vflt, eng, mix_body, mix_bridge, probe_v,
+               probe_stick, snap, snap_len)
+    mix = mix_bridge if eng[E_OUTPUT] == 1 else mix_body
+    for i in range(frames):
+        y = S.soft_limit(mix[i])
+        for c in range(out.shape[1]):
+            out[i, c] = y
+    # Released strings that have died away stop costing time.
+    for v in range(eng[E_VOICES]):
+        if (vinfo[v, V_STATE] == RELEASED and ctl[v, P_CONTACT] < 1e-3
+                and vflt[v, VF_PEAK] < efl[F_IDLE_LEVEL]):
+            silence_voice(v, vinfo, q, body_state, ist, ctl)
+    eng[E_SAMPLE] += frames
