@@ -1,56 +1,109 @@
-"""``undertone presets``: list the library, show one preset, validate a file."""
+"""``undertone presets``: list the library, show or validate a preset, save a new one."""
 
 from __future__ import annotations
 
+import re
+from pathlib import Path
+
+from engine import params as P
 from engine import presets
+from engine.adapters.audiofile import atomic_path, check_output_path
+from engine.errors import ParameterError
 
 
 def register(sub) -> None:
-    p = sub.add_parser("presets", help="list, show or validate presets",
+    p = sub.add_parser("presets", help="list, show, validate or save presets",
                        description="With no action, list the preset library.")
     actions = p.add_subparsers(dest="action", metavar="ACTION")
     show = actions.add_parser("show", help="print a preset's parameters")
     show.add_argument("name")
     val = actions.add_parser("validate", help="check a preset file")
     val.add_argument("file")
+    save = actions.add_parser("save", help="write a preset: a base preset with parameters set")
+    save.add_argument("name", help="name of the new preset")
+    save.add_argument("--from", dest="base", default="violin", help="base preset (default violin)")
+    save.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                      help="a parameter value, e.g. --set bow_force_n=0.8 (repeatable)")
+    save.add_argument("-o", dest="out", metavar="FILE.toml",
+                      help="where to write (default presets/NAME.toml)")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     if args.action == "show":
-        _show(presets.load(args.name))
+        _show(presets.load_instrument(args.name))
     elif args.action == "validate":
-        pre = presets.load(args.file)
-        print(f"{args.file}: valid preset {pre.name!r}")
+        inst = presets.load_instrument(args.file)
+        print(f"{args.file}: valid preset {inst.name!r} ({inst.mode}, "
+              f"{len(inst.strings)} string(s))")
+    elif args.action == "save":
+        _save(args)
     else:
         names = presets.available()
         width = max((len(n) for n in names), default=0)
         for name in names:
-            print(f"{name:<{width}}  {presets.load(name).description}")
+            print(f"{name:<{width}}  {presets.load_instrument(name).description}")
     return 0
 
 
-def _show(pre) -> None:
-    s, f, b = pre.string, pre.friction, pre.body
-    sigma0, sigma1 = s.loss_rates()
-    lines = [
-        f"{pre.name}: {pre.description}",
-        f"  source            {pre.source}",
-        f"  length            {s.length_m:g} m",
-        f"  open f0           {s.f0_hz:g} Hz",
-        f"  tension           {s.tension_n:.4g} N",
-        f"  linear density    {s.linear_density_kg_m * 1e3:.4g} g/m",
-        f"  impedance Z0      {s.impedance_kg_s:.4g} kg/s",
-        f"  wave speed        {s.wave_speed_mps:.4g} m/s",
-        f"  inharmonicity B   {s.inharmonicity:.3g}",
-        f"  T60               {s.t60_low_s:g} s at {s.t60_low_hz:g} Hz, "
-        f"{s.t60_high_s:g} s at {s.t60_high_hz:g} Hz "
-        f"(sigma0 {sigma0:.3g} 1/s, sigma1 {sigma1:.3g} 1/s/Hz^2)",
-        f"  friction          {f.law}: mu_s {f.mu_s:g}, mu_d {f.mu_d:g}, v0 {f.v0_mps:g} m/s",
-        f"  body              {len(b.modes)} modes, direct {b.direct:g}",
-    ]
+def _save(args) -> None:
+    from engine.preset_writer import dump_instrument
+
+    if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", args.name):
+        raise ParameterError(f"preset name {args.name!r}: use letters, digits, '-', '_' or '.'")
+    inst = presets.load_instrument(args.base)
+    values = {}
+    for item in args.sets:
+        key, sep, text = item.partition("=")
+        if not sep:
+            raise ParameterError(f"--set {item!r}: expected KEY=VALUE, e.g. bow_force_n=0.8")
+        values[key.strip()] = P.param(key.strip()).check(text.strip())
+    out = check_output_path(args.out or str(presets.preset_dir() / f"{args.name}.toml"),
+                            {".toml": "TOML"})
+    text = dump_instrument(inst, values, name=args.name)
+    presets.instrument_from_dict(presets._loads(text, str(out)), str(out))  # never write a bad one
+    with atomic_path(Path(out)) as tmp:
+        Path(tmp).write_text(text, encoding="utf-8")
+    print(f"wrote {out}")
+
+
+def _show(inst) -> None:
+    lines = [f"{inst.name}: {inst.description}",
+             f"  source            {inst.source}",
+             f"  mode              {inst.mode}"
+             + (f", {inst.voices} voices" if inst.mode == "poly" else ""),
+             f"  release           {inst.release}; output {inst.output}; "
+             f"pitch bend +-{inst.pitch_bend_range_semitones:g} semitones"
+             + ("; MPE" if inst.mpe else "")]
+    f = inst.strings[0].friction
+    b = inst.strings[0].body
+    lines.append(f"  friction          {f.law}: mu_s {f.mu_s:g}, mu_d {f.mu_d:g}, "
+                 f"v0 {f.v0_mps:g} m/s")
+    names = inst.string_names or [p.name for p in inst.strings]
+    for name, pre in zip(names, inst.strings):
+        s = pre.string
+        sigma0, sigma1 = s.loss_rates()
+        lines += [
+            f"  string {name}",
+            f"    length {s.length_m:g} m, open f0 {s.f0_hz:g} Hz, tension {s.tension_n:.4g} N, "
+            f"density {s.linear_density_kg_m * 1e3:.4g} g/m",
+            f"    Z0 {s.impedance_kg_s:.4g} kg/s, wave speed {s.wave_speed_mps:.4g} m/s, "
+            f"inharmonicity B {s.inharmonicity:.3g}",
+            f"    T60 {s.t60_low_s:g} s at {s.t60_low_hz:g} Hz, {s.t60_high_s:g} s at "
+            f"{s.t60_high_hz:g} Hz (sigma0 {sigma0:.3g} 1/s, sigma1 {sigma1:.3g} 1/s/Hz^2)"]
+    lines.append(f"  body              {len(b.modes)} modes, direct {b.direct:g}")
     for m in b.modes:
         lines.append(f"    {m.freq_hz:7.1f} Hz  Q {m.q:5.1f}  gain {m.gain:g}")
-    for key, value in pre.bow.items():
-        lines.append(f"  {key:<17} {value:g}")
+    lines.append("  parameters")
+    for p in P.PARAMS:
+        value = inst.params.get(p.key, p.default)
+        mark = "" if p.key in inst.params else "  (default)"
+        lines.append(f"    {p.key:<22} {p.format(value):<16} {p.range_text()}{mark}")
+    if inst.midi_map:
+        lines.append("  MIDI map")
+        for m in inst.midi_map:
+            lines.append(f"    {m.source:<18} -> {m.target} {m.min:g} .. {m.max:g} {m.curve}"
+                         + (" inverted" if m.invert else ""))
+    if inst.demo:
+        lines.append(f"  demo              {inst.demo}")
     print("\n".join(lines))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import sys
 
 from engine import gesture as G
@@ -20,6 +21,8 @@ def register(sub) -> None:
         "render", help="render bowing offline to a WAV/FLAC file",
         description="Render constant bowing (--preset with bow controls) or a gesture "
                     "file (--gesture) offline, through the real-time engine's kernel.")
+    p.add_argument("song", nargs="?", metavar="SONG.mid",
+                   help="a Standard MIDI File to play through the engine (default preset: violin)")
     p.add_argument("--preset", help="preset name or .toml path (see 'undertone presets')")
     p.add_argument("--gesture", metavar="FILE.toml", help="timed breakpoints for the controls")
     pitch = p.add_mutually_exclusive_group()
@@ -53,6 +56,9 @@ def register(sub) -> None:
     p.add_argument("--block-size", type=int, default=R.DEFAULT_BLOCK, metavar="N",
                    help=f"frames per kernel call (default {R.DEFAULT_BLOCK}); output does not "
                         f"depend on it")
+    p.add_argument("--tail", type=float, metavar="S", default=None,
+                   help="MIDI: longest ring-out after the last event (default 5 s); the render "
+                        "stops earlier once the strings fall below -90 dBFS")
     p.add_argument("--quiet", action="store_true", help="no progress bar, no report")
     p.add_argument("-o", dest="out", required=True, metavar="OUT.wav",
                    help="output file (.wav or .flac)")
@@ -61,6 +67,8 @@ def register(sub) -> None:
 
 def run(args) -> int:
     audiofile.check_output_path(args.out)
+    if args.song:
+        return _run_midi(args)
     if args.probe:
         audiofile.check_output_path(args.probe, {".npz": "NPZ"})
     if args.float32 and args.out.lower().endswith(".flac"):
@@ -85,6 +93,40 @@ def run(args) -> int:
         audiofile.write_probe(args.probe, result.probe_arrays())
     if not args.quiet:
         print_render_report(args.out, result, output, sections, preset, sys.stdout)
+    return 0
+
+
+def _run_midi(args) -> int:
+    from engine.render_midi import DEFAULT_TAIL_S, render_midi
+
+    if args.gesture:
+        raise ParameterError("give a MIDI file or --gesture, not both")
+    for flag, value in (("--note", args.note), ("--freq", args.freq), ("--force", args.force),
+                        ("--pressing-depth", args.pressing_depth), ("--speed", args.speed),
+                        ("--position", args.position), ("--duration", args.duration),
+                        ("--probe", args.probe)):
+        if value is not None:
+            raise ParameterError(f"{flag} cannot be combined with a MIDI file (the preset and "
+                                 f"the file's controllers set it)")
+    instrument = presets.load_instrument(args.preset or "violin")
+    rate = R.check_sample_rate(48000.0 if args.sample_rate is None else args.sample_rate)
+    if not (1 <= args.block_size <= 65536):
+        raise ParameterError(f"--block-size {args.block_size} is not allowed; use 1 .. 65536")
+    bar = ProgressBar("rendering", enabled=not args.quiet)
+    try:
+        audio = render_midi(instrument, args.song, sample_rate_hz=rate,
+                            block_size=args.block_size,
+                            tail_s=DEFAULT_TAIL_S if args.tail is None else args.tail,
+                            progress=bar.update)
+    finally:
+        bar.close()
+    subtype = "float32" if args.float32 else f"pcm{args.bit_depth}"
+    audiofile.write_audio(args.out, audio[:, 0], rate, subtype)
+    if not args.quiet:
+        peak = float(abs(audio).max()) if audio.size else 0.0
+        level = f"{20 * math.log10(peak):.1f} dBFS" if peak > 0 else "silent"
+        print(f"wrote {args.out}: {audio.shape[0] / rate:.2f} s at {rate:.0f} Hz, "
+              f"{instrument.name}, peak {level}")
     return 0
 
 

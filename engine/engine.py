@@ -9,7 +9,7 @@ Lifecycle and threads follow CLAP:
   frames x channels, 0 <= frames <= max_block), applying each event at its
   sample offset. One compiled call; never allocates.
 - ``reset()`` [main-thread or audio-thread, active]: silences every voice,
-  keeps the parameters.
+  forgets per-channel / per-note controller values, keeps the parameters.
 - ``deactivate()`` [main-thread, active]: releases the audio state.
 
 Events: see ``engine.events`` (ordering and scope rules are documented there).
@@ -129,11 +129,16 @@ class Engine:
         self.active = False
 
     def reset(self) -> None:
-        """[main-thread or audio-thread, active] Silence every voice; parameters are kept."""
+        """[main-thread or audio-thread, active] Silence every voice; parameters are kept.
+
+        Per-channel and per-note values (controller state such as a channel's
+        pitch bend) are forgotten; the global parameter values stay.
+        """
         for v in range(self.ctl.shape[0]):
             EB.silence_voice(v, self.vinfo, self.q, self.body_state, self.ist, self.ctl)
             self.ist[v, K.I_COUNTER] = 0
         self.vparam[:] = np.nan
+        self.chparam[:] = np.nan
         self.eng[EB.E_SAMPLE] = 0
         self.eng[EB.E_SERIAL] = 0
 
@@ -145,6 +150,9 @@ class Engine:
         or None.
         """
         frames = out.shape[0]
+        if frames > self.max_block or out.ndim != 2 or out.shape[1] != self.channels:
+            raise ParameterError(f"output buffer of shape {out.shape}; expected (frames <= "
+                                 f"{self.max_block}, {self.channels}) float32")
         if isinstance(events, EventBuffer):
             rows, n = events.data, events.count
         elif events is None:
@@ -174,6 +182,12 @@ class Engine:
 
     def params(self) -> dict:
         return {p.key: float(self.gparam[p.id]) for p in P.PARAMS}
+
+    def save_state(self, *, name: str | None = None) -> str:
+        """[main-thread] Everything a user can set, as a version-2 preset (TOML text)."""
+        from .preset_writer import dump_instrument
+
+        return dump_instrument(self.instrument, self.params(), name=name)
 
     @property
     def voice_states(self) -> np.ndarray:

@@ -70,7 +70,7 @@ BODY_MODE_FIELDS = {
 }
 BOW_KEYS = ("bow_force_n", "bow_speed_mps", "bow_beta")
 SECTIONS = ("string", "loss", "friction", "bow", "body")
-TOP_KEYS = ("version", "name", "description") + SECTIONS
+TOP_KEYS = ("version", "name", "description", "demo") + SECTIONS
 
 
 @dataclass(frozen=True)
@@ -181,11 +181,21 @@ def _string(v, s: dict, loss: dict) -> StringSpec:
     length = v.number(s, "string", "length_m", STRING_FIELDS, required=True)
     f0 = v.number(s, "string", "f0_hz", STRING_FIELDS, required=True)
     given = [k for k in ("tension_n", "linear_density_kg_m", "diameter_mm") if k in s]
-    if len(given) != 1:
+    both = set(given) == {"tension_n", "linear_density_kg_m"}
+    if len(given) != 1 and not both:
         raise PresetError(
             f"{v.source}: [string] needs exactly one of tension_n, linear_density_kg_m, "
             f"diameter_mm (with material_density_kg_m3); got {given or 'none'}")
-    if "tension_n" in s:
+    if both:
+        # Saved presets carry both, so that a round trip is exact to the last bit.
+        tension = v.number(s, "string", "tension_n", STRING_FIELDS)
+        mu = v.number(s, "string", "linear_density_kg_m", STRING_FIELDS)
+        implied = tension_from_density(length, f0, mu)
+        if abs(implied - tension) > 1e-9 * tension:
+            raise PresetError(f"{v.source}: string.tension_n = {tension:g} N and "
+                              f"string.linear_density_kg_m = {mu:g} kg/m disagree (that "
+                              f"density gives {implied:.6g} N at {f0:g} Hz); give one of them")
+    elif "tension_n" in s:
         tension = v.number(s, "string", "tension_n", STRING_FIELDS)
         mu = density_from_tension(length, f0, tension)
     elif "linear_density_kg_m" in s:
@@ -306,7 +316,7 @@ INSTRUMENT_TOP = ("version", "name", "description", "instrument", "friction", "b
                   "params", "strings", "midi", "demo")
 INSTRUMENT_FIELDS = ("mode", "voices", "release", "output", "mpe", "pitch_bend_range_semitones")
 STRING_TABLE_KEYS = ("name",) + tuple(STRING_FIELDS) + tuple(LOSS_FIELDS)
-DEMO_KEYS = ("file", "expect_pitch_hz", "expect_ratio", "expect_regime")
+DEMO_KEYS = ("file", "start_s", "end_s", "expect_pitch_hz", "expect_ratio", "nominal_f0_hz")
 
 
 def instrument_from_dict(data: dict, source: str = "<preset>"):
@@ -314,7 +324,8 @@ def instrument_from_dict(data: dict, source: str = "<preset>"):
 
     version = _version(data, source)
     if version == FORMAT_VERSION:
-        return _migrate_v1(from_dict(data, source))
+        demo, expect = _demo(_Validator(source), data.get("demo", {}), source)
+        return _migrate_v1(from_dict(data, source), demo, expect)
     v = _Validator(source)
     v.keys(data, INSTRUMENT_TOP, "")
     name = v.text(data, "name", default=Path(source).stem)
@@ -362,12 +373,13 @@ def instrument_from_dict(data: dict, source: str = "<preset>"):
                       bend, params, midi_map, tuple(names), source, demo, expect)
 
 
-def _migrate_v1(pre: Preset):
+def _migrate_v1(pre: Preset, demo: str = "", expect: dict | None = None):
     """A version-1 string preset is a one-string instrument; [bow] becomes its parameters."""
     from .instrument import Instrument
 
     return Instrument(pre.name, pre.description, (pre,), params=dict(pre.bow),
-                      string_names=(pre.name,), source=pre.source)
+                      string_names=(pre.name,), source=pre.source, demo=demo,
+                      expect=expect or {})
 
 
 def _choice(v, table, key, allowed, default):
@@ -413,5 +425,12 @@ def _demo(v, table, source):
     file = table.get("file", "")
     if not isinstance(file, str):
         raise PresetError(f"{source}: demo.file must be a path, got {file!r}")
-    expect = {k: table[k] for k in DEMO_KEYS[1:] if k in table}
+    expect = {}
+    for key in DEMO_KEYS[1:]:
+        if key in table:
+            value = table[key]
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
+                    math.isfinite(value) and value >= 0):
+                raise PresetError(f"{source}: demo.{key} must be a number >= 0, got {value!r}")
+            expect[key] = float(value)
     return file, expect
