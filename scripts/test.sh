@@ -1,8 +1,40 @@
 #!/usr/bin/env bash
-# Runs the test suite on a fresh machine: installs what it needs, then pytest.
+# Runs the test suite on a fresh machine: installs what it needs, starts a JACK
+# server (dummy driver) for the real-time tests, runs pytest, stops the server.
 # Extra arguments go to pytest (e.g. scripts/test.sh -k alf).
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
-bash "$root/scripts/setup.sh"
 cd "$root"
-exec .venv/bin/python -m pytest -q "$@"
+
+# Debian packages the real-time tests need (only as root, only when missing).
+if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+  missing=""
+  for pkg in libportaudio2 jackd2; do
+    dpkg -s "$pkg" >/dev/null 2>&1 || missing="$missing $pkg"
+  done
+  if [ -n "$missing" ]; then
+    echo "installing$missing" >&2
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $missing >/dev/null
+  fi
+fi
+
+bash "$root/scripts/setup.sh"
+
+# A JACK server with the dummy driver paces callbacks like real hardware.
+jack_pid=""
+if command -v jackd >/dev/null 2>&1 && ! jack_lsp >/dev/null 2>&1; then
+  jackd -R -d dummy -r 48000 -p 128 >"${TMPDIR:-/tmp}/undertone-jackd.log" 2>&1 &
+  jack_pid=$!
+  if ! timeout 20 jack_wait -w >/dev/null 2>&1; then
+    echo "jackd did not start (see ${TMPDIR:-/tmp}/undertone-jackd.log)" >&2
+    kill "$jack_pid" 2>/dev/null || true
+    jack_pid=""
+  fi
+fi
+cleanup() { [ -n "$jack_pid" ] && kill "$jack_pid" 2>/dev/null && wait "$jack_pid" 2>/dev/null; true; }
+trap cleanup EXIT
+
+# In CI the real-time tests must run: a missing JACK server fails them instead of skipping.
+if [ "${CI:-}" = "true" ]; then export UNDERTONE_REQUIRE_JACK=1; fi
+.venv/bin/python -m pytest -q "$@"
