@@ -64,7 +64,8 @@ def print_render_report(path, result, output, sections, preset, stream) -> None:
     if sections:
         width = max(len(s.name) for s in sections)
         for s in sections:
-            m = measure(result, output, s.start_s, s.end_s, f0)
+            m = measure(result, output, s.start_s, s.end_s,
+                        result.nominal_f0_between(s.start_s, s.end_s))
             print(f"  {s.name:<{width}}  {s.start_s:5.2f}-{s.end_s:5.2f} s  "
                   f"{format_measurement(m)}", file=stream)
     elif dur >= 0.3:

@@ -48,11 +48,20 @@ class RenderResult:
     stick: np.ndarray | None = None
     bow_speed_mps: np.ndarray | None = None
     force_n: np.ndarray | None = None
+    pitch_semitones: np.ndarray | None = None
+    open_f0_hz: float = 0.0
     shape_m: np.ndarray | None = None
     shape_positions_m: np.ndarray | None = None
     shape_times_s: np.ndarray | None = None
     shape_bow_m: np.ndarray | None = None
     meta: dict = field(default_factory=dict)
+
+    def nominal_f0_between(self, start_s: float, end_s: float) -> float:
+        """Nominal f0 of the note held over a stretch (median finger stop there)."""
+        if self.pitch_semitones is None:
+            return self.nominal_f0_hz
+        a, b = int(start_s * self.sample_rate_hz), int(end_s * self.sample_rate_hz)
+        return self.open_f0_hz * 2.0 ** (float(np.median(self.pitch_semitones[a:b])) / 12.0)
 
     def output(self, which: str) -> np.ndarray:
         return self.body if which == "body" else self.bridge
@@ -131,6 +140,7 @@ def render(preset: Preset, controls, duration_s: float, sample_rate_hz: float = 
         stick = np.zeros(n_total, dtype=np.uint8)
         speed = np.zeros(n_total)
         force = np.zeros(n_total)
+        pitch = np.zeros(n_total)
     done = 0
     while done < n_total:
         n = min(block_size, n_total - done)
@@ -139,6 +149,7 @@ def render(preset: Preset, controls, duration_s: float, sample_rate_hz: float = 
         if keep_probe:
             speed[done:done + n] = targets[:, P.BOW_SPEED]
             force[done:done + n] = targets[:, P.BOW_FORCE] * targets[:, P.BOW_CONTACT]
+            pitch[done:done + n] = targets[:, P.PITCH]
         voice.process(n)
         body[done:done + n] = voice.out_body[:n]
         bridge[done:done + n] = voice.out_bridge[:n]
@@ -152,12 +163,14 @@ def render(preset: Preset, controls, duration_s: float, sample_rate_hz: float = 
     result = RenderResult(
         sample_rate_hz=fs, body=body, bridge=bridge,
         nominal_f0_hz=preset.string.f0_hz * preset.string.length_m / length,
-        beta_effective=voice.beta_effective, safety_resets=voice.safety_resets)
+        beta_effective=voice.beta_effective, safety_resets=voice.safety_resets,
+        open_f0_hz=preset.string.f0_hz)
     if keep_probe:
         result.bow_velocity_mps = vel
         result.stick = stick
         result.bow_speed_mps = speed
         result.force_n = force
+        result.pitch_semitones = pitch
     if probe is not None:
         _attach_shapes(result, voice, preset, probe, snap_every)
     return result

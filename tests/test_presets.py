@@ -60,7 +60,8 @@ def seed_dict():
     (lambda d: d["body"]["modes"][0].update(q=0.0), ["body.modes[0].q", "0.5 .. 200"]),
     (lambda d: d.pop("friction"), ["missing table [friction]"]),
     (lambda d: d.update(version=7), ["version", "7"]),
-    (lambda d: d["string"].update(linear_density_kg_m=0.003), ["exactly one of"]),
+    (lambda d: d["string"].update(linear_density_kg_m=0.003), ["disagree", "give one of them"]),
+    (lambda d: d["string"].pop("tension_n"), ["exactly one of"]),
 ])
 def test_bad_fields_are_named(mutate, words):
     d = copy.deepcopy(seed_dict())
