@@ -82,3 +82,34 @@ def test_malformed_toml_gives_the_line():
 def test_unknown_preset_lists_what_exists():
     with pytest.raises(PresetError, match="available: .*violin-g"):
         presets.load("no-such-preset")
+
+
+def test_version_1_presets_migrate_to_one_string_instruments():
+    inst = presets.load_instrument("violin-g")
+    assert inst.mode == "strings" and len(inst.strings) == 1
+    assert inst.params == {"bow_force_n": 0.6, "bow_speed_mps": 0.15, "bow_beta": 0.1}
+    assert inst.strings[0].string == presets.load("violin-g").string
+
+
+def test_instrument_with_a_cc_mapped_twice_is_rejected(tmp_path):
+    text = open(os.path.join(presets.PRESET_DIR, "violin.toml")).read()
+    text += ('\n[[midi.map]]\nsource = "cc:7"\ntarget = "bow_force_n"\n'
+             '\n[[midi.map]]\nsource = "cc:7"\ntarget = "bow_speed_mps"\n')
+    bad = tmp_path / "twice.toml"
+    bad.write_text(text)
+    with pytest.raises(PresetError, match=r"twice.toml: midi.map\[1\].source 'cc:7' is mapped twice"):
+        presets.load_instrument(str(bad))
+
+
+@pytest.mark.parametrize("patch, words", [
+    ('[instrument]\nmode = "strings"', ['[instrument]\nmode = "orchestra"', "instrument.mode"]),
+    ('[params]\nbow_force_n = 0.5', ['[params]\nbow_force_n = "loud"', "bow_force_n"]),
+    ('[params]\nbow_force_n = 0.5', ['[params]\nbow_force_n = 0.5\nvolume = 3', "params.volume"]),
+])
+def test_bad_instrument_fields_are_named(tmp_path, patch, words):
+    text = open(os.path.join(presets.PRESET_DIR, "violin.toml")).read()
+    assert patch in text
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace(patch, words[0]))
+    with pytest.raises(PresetError, match=words[1].replace("[", r"\[").replace(".", r"\.")):
+        presets.load_instrument(str(bad))
