@@ -275,7 +275,8 @@ class MidiMapping:
         elif self.curve == "exponential":
             y = lo * (hi / lo) ** x
             return min(max(y, min(lo, hi)), max(lo, hi))
-        return lo * (1.0 - x) + hi * x
+        # Clamped like the exponential branch: the blend can round one bit outside.
+        return min(max(lo * (1.0 - x) + hi * x, min(lo, hi)), max(lo, hi))
 
 
 def _check_fields(source, target, lo, hi, curve, invert) -> dict:
