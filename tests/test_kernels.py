@@ -27,11 +27,14 @@ def mu_of(law, x, mu_s, mu_d, v0):
 
 
 def slip_roots(law, w, a, mu_s, mu_d, v0):
-    """Brute force: all x >= 0 with x = w - a mu(x), by sign changes on a fine grid."""
-    xs = np.linspace(0.0, max(w, 1e-9), 200001)
-    mu = np.array([mu_of(law, x, mu_s, mu_d, v0) for x in xs[::100]])
-    g = xs[::100] - w + a * mu
-    return np.any(np.sign(g[:-1]) != np.sign(g[1:])) or np.any(g == 0)
+    """Brute force: is there an x > 0 with x = w - a mu(x)? (Sign changes on a grid.)
+
+    x = 0 is sticking (no relative velocity), not a slip solution.
+    """
+    xs = np.linspace(0.0, max(w, 1e-9), 2001)
+    g = np.array([x - w + a * mu_of(law, x, mu_s, mu_d, v0) for x in xs])
+    pos = g[1:]
+    return bool(np.any(np.sign(g[:-1]) * np.sign(pos) < 0) or np.any(pos == 0))
 
 
 @settings(max_examples=300, deadline=None)

@@ -276,22 +276,19 @@ def process_block(n, phys, coef, q, ist, fst, ctl, alpha, targets, t_stride,
         for c in range(N_CTL):
             ctl[c] += alpha[c] * (targets[row, c] - ctl[c])
         if ist[I_COUNTER] % CONTROL_TICK == 0 or ist[I_DIRTY] == 1:
-            _control_tick(phys, coef, q, ist, fst, ctl)
+            _control_tick(phys, coef, q, ist, fst, ctl, body_state)
+        # 2-D indexing, not row views: a view made per sample costs two atomic
+        # reference-count updates, which was half the per-sample time.
         par = ist[I_PARITY]
-        cur = q[par]
-        prev = q[1 - par]
+        old = 1 - par
         mact = ist[I_MACT]
-        a_row = coef[C_A]
-        b_row = coef[C_B]
-        phi = coef[C_PHI]
-        w_row = coef[C_W]
         vf = 0.0
         br = 0.0
         for j in range(mact):
-            t = a_row[j] * cur[j] - b_row[j] * prev[j]
-            vf += phi[j] * (t - prev[j])
-            br += w_row[j] * t
-            prev[j] = t
+            t = coef[C_A, j] * q[par, j] - coef[C_B, j] * q[old, j]
+            vf += coef[C_PHI, j] * (t - q[old, j])
+            br += coef[C_W, j] * t
+            q[old, j] = t
         vfree = vf * inv2k
         force = ctl[K_FORCE] * min(max(ctl[K_CONTACT], 0.0), 1.0)
         vbow = ctl[K_SPEED]
@@ -300,7 +297,7 @@ def process_block(n, phys, coef, q, ist, fst, ctl, alpha, targets, t_stride,
         ist[I_SLIPPING] = slipping
         g = fst[F_CGAIN] * f_str
         for j in range(mact):
-            prev[j] += g * phi[j]
+            q[old, j] += g * coef[C_PHI, j]
         bridge = br + g * fst[F_SWPHI]
         ist[I_PARITY] = 1 - par
         # Body: parallel resonators driven by the bridge force.
@@ -344,7 +341,7 @@ def process_block(n, phys, coef, q, ist, fst, ctl, alpha, targets, t_stride,
 
 
 @njit(**KERNEL)
-def _control_tick(phys, coef, q, ist, fst, ctl):
+def _control_tick(phys, coef, q, ist, fst, ctl, body_state):
     """Work done every CONTROL_TICK samples: coefficients, gain target, denormals."""
     pitch = ctl[K_PITCH]
     beta = ctl[K_BETA]
@@ -364,6 +361,11 @@ def _control_tick(phys, coef, q, ist, fst, ctl):
         for j in range(mact):
             if abs(q[r, j]) < DENORMAL_FLOOR:
                 q[r, j] = 0.0
+    # The body resonators ring down too; subnormal states would be ~100x slower.
+    for r in range(body_state.shape[0]):
+        for c in range(2):
+            if abs(body_state[r, c]) < DENORMAL_FLOOR:
+                body_state[r, c] = 0.0
 
 
 @njit(**KERNEL)
