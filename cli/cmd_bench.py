@@ -1,51 +1,117 @@
-"""``undertone bench``: how fast the engine runs on this machine."""
+"""``undertone bench``: how fast the engine runs on this machine, and how many voices fit."""
 
 from __future__ import annotations
 
+import datetime
 import json
+import os
 import platform
 
 from engine import benchmark as B
+from engine import presets
 from engine.adapters.audiofile import atomic_path, check_output_path
+
+INSTRUMENTS = ("violin", "viola", "cello", "double-bass")
+RATES = (44100.0, 48000.0, 96000.0)
+SWEEP_BLOCKS = (16, 32, 64, 128, 256, 512, 1024, 2048)
+SWEEP_VOICES = (1, 8, 32)
+CEILING_BLOCKS = (64, 128, 256)
 
 
 def register(sub) -> None:
-    p = sub.add_parser("bench", help="measure per-voice cost and start-up time")
-    p.add_argument("--quick", action="store_true", help="fewer, shorter runs (under a minute)")
+    p = sub.add_parser("bench", help="measure per-voice cost, block times, polyphony, start-up")
+    p.add_argument("--quick", action="store_true",
+                   help="one voice, the 128-frame polyphony ceiling and warm start (< 1 min)")
     p.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
-    p.add_argument("--markdown", metavar="FILE", help="also write the figures as a markdown table")
+    p.add_argument("--markdown", metavar="FILE", help="also write the figures as markdown")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    for path in (args.json, args.markdown):
+    for path, kinds in ((args.json, {".json": "JSON"}), (args.markdown, {".md": "MD"})):
         if path:
-            check_output_path(path, {".json": "JSON", ".md": "MD"})
-    repeats, seconds = (3, 0.5) if args.quick else (7, 2.0)
-    rows = []
-    cases = [("violin-g", 48000.0)] if args.quick else [
-        (name, rate) for name in ("violin-g", "violin-d", "violin-a", "violin-e", "cello-c")
-        for rate in (44100.0, 48000.0, 96000.0)]
-    for name, rate in cases:
-        r = B.per_voice_cost(name, rate, seconds=seconds, repeats=repeats)
-        rows.append(r)
-        print(f"{name:<10} {rate / 1000:5.1f} kHz  {r['modes']:4d} modes  "
-              f"{r['ns_per_sample']:7.1f} ns/sample (min {r['ns_per_sample_min']:.1f}, "
-              f"max {r['ns_per_sample_max']:.1f})  real-time factor {r['real_time_factor']:6.1f}",
-              flush=True)
-    warm = B.start_up_s(repeats=repeats)
-    print(f"warm start  {warm['seconds']:.2f} s to the first block (median of {warm['repeats']}, "
-          f"{warm['min']:.2f}-{warm['max']:.2f} s)")
-    report = {"machine": _machine(), "per_voice": rows, "warm_start": warm}
+            check_output_path(path, kinds)
+    report = {"machine": _machine(), "quick": bool(args.quick)}
+    report["per_voice"] = _per_voice(args.quick)
+    if not args.quick:
+        report["block_sweep"] = _sweep()
+    report["ceilings"] = _ceilings((128,) if args.quick else CEILING_BLOCKS, args.quick)
+    report["warm_start"] = B.start_up_s(repeats=3)
+    _say(f"warm start  {report['warm_start']['seconds']:.2f} s to the first block "
+         f"(median of 3, {report['warm_start']['min']:.2f}-{report['warm_start']['max']:.2f} s)")
+    if not args.quick:
+        report["cold_start"] = B.start_up_s(repeats=2, cold=True)
+        _say(f"cold start  {report['cold_start']['seconds']:.2f} s (empty numba cache)")
+        report["memory"] = [B.memory_bytes(_engine(name)) for name in INSTRUMENTS]
+        for m in report["memory"]:
+            _say(f"memory      {m['instrument']:<12} {m['bytes'] / 1024:8.1f} KiB, "
+                 f"{m['bytes_per_voice'] / 1024:6.1f} KiB per voice")
     if args.json:
-        with atomic_path(check_output_path(args.json, {".json": "JSON"})) as tmp:
-            with open(tmp, "w") as fh:
-                json.dump(report, fh, indent=2)
+        _write(args.json, json.dumps(report, indent=2))
     if args.markdown:
-        with atomic_path(check_output_path(args.markdown, {".md": "MD"})) as tmp:
-            with open(tmp, "w") as fh:
-                fh.write(_markdown(report))
+        _write(args.markdown, markdown(report))
     return 0
+
+
+def _say(text: str) -> None:
+    print(text, flush=True)
+
+
+def _engine(name):
+    from engine.engine import Engine
+
+    e = Engine(presets.load_instrument(name))
+    e.activate(48000.0, 128, 2)
+    return e
+
+
+def _per_voice(quick: bool) -> list:
+    rows = []
+    if quick:
+        cases = [(presets.load("violin-g"), 48000.0)]
+    else:
+        cases = [(pre, rate) for name in INSTRUMENTS
+                 for pre in presets.load_instrument(name).strings for rate in RATES]
+    for pre, rate in cases:
+        r = B.per_voice_cost(pre, rate, seconds=0.5 if quick else 1.0, repeats=3 if quick else 5)
+        rows.append(r)
+        _say(f"voice       {r['preset']:<18} {rate / 1000:5.1f} kHz {r['modes']:4d} modes "
+             f"{r['ns_per_sample']:7.1f} ns/sample (min {r['ns_per_sample_min']:.1f}, max "
+             f"{r['ns_per_sample_max']:.1f})  x{r['real_time_factor']:.0f} real time, "
+             f"{100 * r['fraction_of_peak']:.1f}% of peak")
+    return rows
+
+
+def _sweep() -> list:
+    rows = []
+    for voices in SWEEP_VOICES:
+        for block in SWEEP_BLOCKS:
+            r = B.block_times(voices, block, seconds=1.0)
+            rows.append(r)
+            _say(f"block       {voices:3d} voices {block:5d} frames: p50 {r['p50_us']:8.1f} us, "
+                 f"p99 {r['p99_us']:8.1f} us, max {r['max_us']:8.1f} us of "
+                 f"{r['period_us']:8.1f} us ({100 * r['p99_fraction']:.0f}% at p99)")
+    return rows
+
+
+def _ceilings(blocks, quick) -> list:
+    rows = []
+    for block in blocks:
+        r = B.polyphony_ceiling(block, seconds=0.5 if quick else 1.5)
+        m = r.get("measured", {})
+        rows.append({"block": block, "ceiling": r["ceiling"], "measured": m,
+                     "tried": sorted(r["tried"])})
+        _say(f"ceiling     {block:4d} frames: {r['ceiling']} voices with p99 "
+             f"{m.get('p99_us', 0):.0f} us < {100 * B.CEILING_FRACTION:.0f}% of "
+             f"{m.get('period_us', 0):.0f} us")
+    return rows
+
+
+def _write(path, text):
+    from pathlib import Path
+
+    with atomic_path(Path(check_output_path(path, {Path(path).suffix: "out"}))) as tmp:
+        Path(tmp).write_text(text, encoding="utf-8")
 
 
 def _machine() -> dict:
@@ -58,22 +124,54 @@ def _machine() -> dict:
             cpu = next(l.split(":", 1)[1].strip() for l in fh if l.startswith("model name"))
     except (OSError, StopIteration):
         pass
-    import os
     return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
-            "numpy": numpy.__version__, "numba": numba.__version__}
+            "numpy": numpy.__version__, "numba": numba.__version__,
+            "date": datetime.date.today().isoformat()}
 
 
-def _markdown(report: dict) -> str:
+def markdown(report: dict) -> str:
     m = report["machine"]
-    lines = [f"Machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}, "
-             f"numpy {m['numpy']}, numba {m['numba']}", "",
-             "| preset | rate (kHz) | modes | ns/sample (median) | min | max | real-time factor |",
-             "|---|---|---|---|---|---|---|"]
+    out = ["# Benchmark results", "",
+           f"Machine: {m['cpu']}, {m['cores']} cores; Python {m['python']}, numpy {m['numpy']}, "
+           f"numba {m['numba']}; {m['date']}. Medians over repeated runs, spread in brackets.",
+           "", "## Per-voice cost (string + bow + body, 128-frame calls)", "",
+           "| string | rate (kHz) | modes | ns/sample | [min, max] | real-time factor | "
+           "flops/sample | % of core peak |", "|---|---|---|---|---|---|---|---|"]
     for r in report["per_voice"]:
-        lines.append(f"| {r['preset']} | {r['sample_rate_hz'] / 1000:g} | {r['modes']} | "
-                     f"{r['ns_per_sample']:.1f} | {r['ns_per_sample_min']:.1f} | "
-                     f"{r['ns_per_sample_max']:.1f} | {r['real_time_factor']:.1f} |")
+        out.append(f"| {r['preset']} | {r['sample_rate_hz'] / 1000:g} | {r['modes']} | "
+                   f"{r['ns_per_sample']:.1f} | [{r['ns_per_sample_min']:.1f}, "
+                   f"{r['ns_per_sample_max']:.1f}] | {r['real_time_factor']:.0f} | "
+                   f"{r['flops_per_sample']:.0f} | {100 * r['fraction_of_peak']:.1f} |")
+    if "block_sweep" in report:
+        out += ["", "## Block-size sweep (poly violin G, all voices bowed, 48 kHz)", "",
+                "| voices | frames | period (us) | p50 (us) | p99 (us) | max (us) | p99 / period |",
+                "|---|---|---|---|---|---|---|"]
+        for r in report["block_sweep"]:
+            out.append(f"| {r['voices']} | {r['block']} | {r['period_us']:.0f} | "
+                       f"{r['p50_us']:.1f} | {r['p99_us']:.1f} | {r['max_us']:.1f} | "
+                       f"{100 * r['p99_fraction']:.0f}% |")
+    out += ["", f"## Polyphony ceiling (p99 under {100 * B.CEILING_FRACTION:.0f}% of the period, "
+                "one core)", "", "| frames | voices | p99 (us) | period (us) |", "|---|---|---|---|"]
+    for r in report["ceilings"]:
+        mm = r["measured"]
+        out.append(f"| {r['block']} | {r['ceiling']} | {mm.get('p99_us', 0):.0f} | "
+                   f"{mm.get('period_us', 0):.0f} |")
     w = report["warm_start"]
-    lines += ["", f"Warm start to the first block: {w['seconds']:.2f} s (median of {w['repeats']})",
-              ""]
-    return "\n".join(lines)
+    out += ["", "## Start-up (fresh process to the first processed block)", "",
+            f"- warm (numba cache filled): {w['seconds']:.2f} s (median of {w['repeats']}, "
+            f"{w['min']:.2f}-{w['max']:.2f} s)"]
+    if "cold_start" in report:
+        c = report["cold_start"]
+        out.append(f"- cold (empty cache): {c['seconds']:.2f} s (median of {c['repeats']})")
+    if "memory" in report:
+        out += ["", "## Memory (audio state owned by the engine at 48 kHz, 128 frames)", "",
+                "| instrument | voices | KiB | KiB per voice |", "|---|---|---|---|"]
+        for mm in report["memory"]:
+            out.append(f"| {mm['instrument']} | {mm['voices']} | {mm['bytes'] / 1024:.1f} | "
+                       f"{mm['bytes_per_voice'] / 1024:.1f} |")
+    if "latency" in report:
+        out += ["", "## MIDI-to-audio latency through JACK", "", "| frames | latency (frames) | "
+                "latency (ms) | spread (frames) |", "|---|---|---|---|"]
+        for r in report["latency"]:
+            out.append(f"| {r['block']} | {r['frames']} | {r['ms']:.2f} | {r['spread']} |")
+    return "\n".join(out) + "\n"

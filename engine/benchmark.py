@@ -1,35 +1,52 @@
-"""Speed measurements (benchmarks, not tests): per-voice cost and start-up time.
+"""Speed measurements (benchmarks, not tests): per-voice cost, block times, polyphony,
+start-up and memory.
 
-Every figure is a median over repeated runs, with the spread (min, max), so a
-noisy virtual machine shows as spread rather than as a wrong number.
+Every figure is a median over repeated runs, with the spread, so a noisy virtual
+machine shows as spread rather than as a wrong number. Block times are measured
+the way a real-time callback sees them: one ``Engine.process`` call per block,
+timed with ``perf_counter_ns``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
 
 from . import params as P
 from . import presets
+from .engine import Engine
+from .events import EventBuffer
 from .voice import BowedString
 
 BLOCK = 128
+RATE = 48000.0
+CEILING_FRACTION = 0.5            # polyphony ceiling: p99 block time under half the period
+FLOPS_PER_MODE = 9.0              # per sample: 2 passes over the modes (see string_modal)
+FLOPS_FIXED = 80.0                # friction solve, smoothing, body bank, output
+CORE_PEAK_GFLOPS = 106.0          # PHYSICS.md 7: AVX-512 peak of one core here
 
 
-def per_voice_cost(preset_name: str = "violin-g", sample_rate_hz: float = 48000.0, *,
-                   seconds: float = 1.0, repeats: int = 5, block: int = BLOCK) -> dict:
-    """ns per sample of one bowed string (string, bow, body) in ``block``-frame calls."""
-    pre = presets.load(preset_name)
-    voice = BowedString(pre)
-    voice.activate(sample_rate_hz, block)
+def _bowing_row(pre) -> np.ndarray:
     row = np.array(P.defaults())
     for key, value in pre.bow.items():
         row[P.param(key).id] = value
+    return row
+
+
+def per_voice_cost(preset_or_name="violin-g", sample_rate_hz: float = RATE, *,
+                   seconds: float = 1.0, repeats: int = 5, block: int = BLOCK) -> dict:
+    """ns per sample of one bowed string (string, bow, body) in ``block``-frame calls."""
+    pre = presets.load(preset_or_name) if isinstance(preset_or_name, str) else preset_or_name
+    voice = BowedString(pre)
+    voice.activate(sample_rate_hz, block)
+    row = _bowing_row(pre)
     voice.set_controls(row)
     voice.targets[:] = row
     n_blocks = max(1, int(seconds * sample_rate_hz) // block)
@@ -42,38 +59,125 @@ def per_voice_cost(preset_name: str = "violin-g", sample_rate_hz: float = 48000.
             voice.process(block)
         times.append((time.perf_counter_ns() - t0) / (n_blocks * block))
     ns = statistics.median(times)
+    modes = voice.mode_count
+    flops = FLOPS_PER_MODE * modes + FLOPS_FIXED
     return {
-        "preset": preset_name, "sample_rate_hz": sample_rate_hz, "block": block,
-        "modes": voice.mode_count, "ns_per_sample": ns,
+        "preset": pre.name, "sample_rate_hz": sample_rate_hz, "block": block,
+        "modes": modes, "ns_per_sample": ns,
         "ns_per_sample_min": min(times), "ns_per_sample_max": max(times),
         "real_time_factor": 1e9 / (ns * sample_rate_hz), "repeats": repeats,
+        "flops_per_sample": flops,
+        "fraction_of_peak": flops / ns / CORE_PEAK_GFLOPS,
     }
 
 
+def poly_engine(voices: int, block: int, sample_rate_hz: float = RATE,
+                preset: str = "violin-g") -> Engine:
+    inst = presets.load_instrument(preset)
+    inst = dataclasses.replace(inst, mode="poly", voices=voices)
+    eng = Engine(inst)
+    eng.activate(sample_rate_hz, block, 1)
+    return eng
+
+
+def _start_notes(eng: Engine, voices: int, block: int) -> None:
+    ev = EventBuffer(max(voices, 16))
+    for v in range(voices):
+        ev.note_on(0, 55 + (v * 5) % 24, 0.6)
+    eng.process(np.zeros((block, eng.channels), dtype=np.float32), ev)
+
+
+def block_times(voices: int, block: int, *, seconds: float = 1.0,
+                sample_rate_hz: float = RATE, engine: Engine | None = None) -> dict:
+    """Processing time of each block with ``voices`` strings sounding (all bowed)."""
+    eng = engine or poly_engine(voices, block, sample_rate_hz)
+    eng.reset()
+    _start_notes(eng, voices, block)
+    out = np.zeros((block, eng.channels), dtype=np.float32)
+    for _ in range(int(0.2 * sample_rate_hz / block) + 1):   # past the attacks
+        eng.process(out, None)
+    n = max(10, int(seconds * sample_rate_hz / block))
+    t = np.zeros(n)
+    for i in range(n):
+        t0 = time.perf_counter_ns()
+        eng.process(out, None)
+        t[i] = time.perf_counter_ns() - t0
+    period_ns = block / sample_rate_hz * 1e9
+    return {"voices": voices, "block": block, "blocks": n, "period_us": period_ns / 1e3,
+            "p50_us": float(np.percentile(t, 50)) / 1e3,
+            "p99_us": float(np.percentile(t, 99)) / 1e3, "max_us": float(t.max()) / 1e3,
+            "p99_fraction": float(np.percentile(t, 99)) / period_ns,
+            "sounding": eng.sounding_voices()}
+
+
+def polyphony_ceiling(block: int, *, seconds: float = 1.0, limit: int = 512,
+                      sample_rate_hz: float = RATE) -> dict:
+    """Largest voice count whose p99 block time stays under CEILING_FRACTION of the period.
+
+    Doubling then bisection; every count tried is measured, and the answer is
+    a count that was itself measured under the bound.
+    """
+    tried = {}
+
+    def ok(n):
+        if n not in tried:
+            tried[n] = block_times(n, block, seconds=seconds, sample_rate_hz=sample_rate_hz)
+        return tried[n]["p99_fraction"] < CEILING_FRACTION
+
+    if not ok(1):
+        return {"block": block, "ceiling": 0, "tried": tried}
+    lo, hi = 1, 2
+    while hi <= limit and ok(hi):
+        lo, hi = hi, hi * 2
+    hi = min(hi, limit + 1)
+    while hi - lo > max(1, lo // 16):      # 1/16 resolution is enough for a ceiling
+        mid = (lo + hi) // 2
+        if ok(mid):
+            lo = mid
+        else:
+            hi = mid
+    return {"block": block, "ceiling": lo, "measured": tried[lo], "tried": tried}
+
+
+def memory_bytes(eng: Engine) -> dict:
+    """Bytes of audio state the engine owns, in total and per voice."""
+    total = sum(v.nbytes for v in vars(eng).values() if isinstance(v, np.ndarray))
+    voices = eng.instrument.voice_count
+    return {"instrument": eng.instrument.name, "voices": voices, "bytes": int(total),
+            "bytes_per_voice": int(total / max(voices, 1))}
+
+
 STARTUP_SCRIPT = """
-import sys
 from engine import presets
-from engine.voice import BowedString
-v = BowedString(presets.load("violin-g"))
-v.activate(48000, 128)
-v.process(128)
+from engine.engine import Engine
+import numpy as np
+e = Engine(presets.load_instrument("violin"))
+e.activate(48000, 128, 2)
+e.process(np.zeros((128, 2), np.float32), None)
 print("first-block", flush=True)
 """
 
 
-def start_up_s(*, repeats: int = 3, cache_dir: str | None = None) -> dict:
-    """Seconds from spawning a fresh interpreter to its first processed block."""
-    env = dict(os.environ)
-    if cache_dir:
-        env["NUMBA_CACHE_DIR"] = cache_dir
+def start_up_s(*, repeats: int = 3, cold: bool = False) -> dict:
+    """Seconds from spawning a fresh interpreter to its first processed block.
+
+    ``cold``: an empty numba cache every time (everything compiles); warm: the
+    project's normal cache, filled first.
+    """
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     times = []
-    for _ in range(repeats):
+    for _ in range(repeats + (0 if cold else 1)):
+        env = dict(os.environ)
+        tmp = tempfile.mkdtemp(prefix="undertone-cold-") if cold else None
+        if tmp:
+            env["NUMBA_CACHE_DIR"] = tmp
         t0 = time.perf_counter()
         out = subprocess.run([sys.executable, "-c", STARTUP_SCRIPT], cwd=root, env=env,
-                             capture_output=True, text=True, timeout=300)
+                             capture_output=True, text=True, timeout=600)
         if "first-block" not in out.stdout:
             raise RuntimeError(f"start-up probe failed: {out.stderr.strip()[-300:]}")
         times.append(time.perf_counter() - t0)
+    if not cold:
+        times = times[1:]           # the first run may have filled the cache
     return {"seconds": statistics.median(times), "min": min(times), "max": max(times),
-            "repeats": repeats}
+            "repeats": repeats, "cold": cold}

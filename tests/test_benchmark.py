@@ -1,0 +1,42 @@
+"""The benchmark's own measurements are sane (not its speed)."""
+
+import numpy as np
+
+from engine import benchmark as B
+
+
+def test_polyphony_search_returns_a_count_measured_under_the_bound():
+    r = B.polyphony_ceiling(128, seconds=0.1, limit=12)
+    n = r["ceiling"]
+    assert 1 <= n <= 12
+    m = r["tried"][n]
+    assert m["voices"] == n and m["sounding"] == n        # the voices really played
+    assert m["p99_fraction"] < B.CEILING_FRACTION
+    assert m["p99_us"] < B.CEILING_FRACTION * m["period_us"]
+    # every count above the answer that was tried failed the bound (or exceeded the limit)
+    for k, t in r["tried"].items():
+        if k > n:
+            assert t["p99_fraction"] >= B.CEILING_FRACTION
+
+
+def test_block_times_scale_with_the_voice_count():
+    one = B.block_times(1, 256, seconds=0.2)
+    eight = B.block_times(8, 256, seconds=0.2)
+    assert one["sounding"] == 1 and eight["sounding"] == 8
+    assert eight["p50_us"] > 3 * one["p50_us"]
+    assert one["period_us"] == np.float64(256 / 48000 * 1e6)
+
+
+def test_per_voice_cost_reports_consistent_units():
+    r = B.per_voice_cost("violin-g", 48000.0, seconds=0.1, repeats=2)
+    assert r["modes"] > 50
+    assert r["ns_per_sample_min"] <= r["ns_per_sample"] <= r["ns_per_sample_max"]
+    assert r["real_time_factor"] == 1e9 / (r["ns_per_sample"] * 48000.0)
+
+
+def test_memory_is_counted_per_voice():
+    eng = B.poly_engine(4, 128)
+    m = B.memory_bytes(eng)
+    assert m["voices"] == 4 and m["bytes_per_voice"] * 4 <= m["bytes"]
+    bigger = B.memory_bytes(B.poly_engine(8, 128))
+    assert bigger["bytes"] > m["bytes"]
