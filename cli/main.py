@@ -13,7 +13,7 @@ import sys
 
 from engine.errors import UndertoneError
 
-COMMANDS = ("demo", "render", "analyze", "presets", "paper", "bench")
+COMMANDS = ("demo", "render", "analyze", "presets", "paper", "bench", "play", "devices")
 
 EXIT_OK = 0
 EXIT_USAGE = 2

@@ -1,0 +1,72 @@
+"""``undertone devices``: audio outputs and MIDI inputs this machine offers."""
+
+from __future__ import annotations
+
+
+def register(sub) -> None:
+    p = sub.add_parser("devices", help="list audio devices, JACK ports and MIDI inputs")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    print("JACK:")
+    for line in _jack():
+        print(f"  {line}")
+    print("PortAudio outputs:")
+    for line in _portaudio():
+        print(f"  {line}")
+    print("MIDI inputs (rtmidi):")
+    for line in _midi():
+        print(f"  {line}")
+    return 0
+
+
+def _jack() -> list[str]:
+    try:
+        from engine.adapters import _native as N
+
+        jack = N.load_libjack()
+    except Exception as exc:
+        return [f"(libjack not available: {exc})"]
+    import ctypes
+
+    status = ctypes.c_int(0)
+    client = jack.jack_client_open(b"undertone-devices", N.JACK_NO_START_SERVER,
+                                   ctypes.byref(status))
+    if not client:
+        return ["(no JACK server running; start one with: jackd -d dummy -r 48000 -p 128)"]
+    try:
+        rate = jack.jack_get_sample_rate(client)
+        size = jack.jack_get_buffer_size(client)
+        lines = [f"server at {rate} Hz, {size} frames per period"]
+        for kind, port_type in (("audio", N.JACK_DEFAULT_AUDIO_TYPE),
+                                ("midi", N.JACK_DEFAULT_MIDI_TYPE)):
+            for name in jack.get_ports(client, None, port_type, 0):
+                lines.append(f"{kind:5} {name}")
+        return lines
+    finally:
+        jack.jack_client_close(client)
+
+
+def _portaudio() -> list[str]:
+    try:
+        import sounddevice as sd
+    except (ImportError, OSError) as exc:
+        return [f"(PortAudio not available: {exc})"]
+    lines = []
+    for i, d in enumerate(sd.query_devices()):
+        if d["max_output_channels"] > 0:
+            api = sd.query_hostapis(d["hostapi"])["name"]
+            lines.append(f"{i:3d} {d['name']} ({api}, {d['max_output_channels']} ch, "
+                         f"{d['default_samplerate']:.0f} Hz)")
+    return lines or ["(no output devices)"]
+
+
+def _midi() -> list[str]:
+    try:
+        import mido
+
+        names = mido.get_input_names()
+    except Exception as exc:
+        return [f"(rtmidi not available: {exc}; pip install 'undertone-engine[realtime]')"]
+    return names or ["(none)"]
