@@ -63,10 +63,12 @@ def _portaudio() -> list[str]:
 
 
 def _midi() -> list[str]:
-    try:
-        import mido
+    from .cmd_play import mido_backend
 
-        names = mido.get_input_names()
+    try:
+        backend, api = mido_backend()
+        names = backend.get_input_names()
     except Exception as exc:
-        return [f"(rtmidi not available: {exc}; pip install 'undertone-engine[realtime]')"]
-    return names or ["(none)"]
+        return [f"(rtmidi not available: {str(exc).strip()}; pip install "
+                f"'undertone-engine[realtime]')"]
+    return [f"{n} ({api})" for n in names] or [f"(none, {api} API)"]

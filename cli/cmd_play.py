@@ -119,6 +119,21 @@ def _is_jack_port(stream, name: str) -> bool:
         return False
 
 
+def mido_backend():
+    """mido's rtmidi backend on ALSA, or on JACK where ALSA's sequencer is missing."""
+    import mido
+
+    for api in ("LINUX_ALSA", "UNIX_JACK"):
+        try:
+            backend = mido.Backend(f"mido.backends.rtmidi/{api}", load=True)
+            backend.get_input_names()
+            return backend, api
+        except Exception:
+            continue
+    raise DeviceError("no rtmidi API works here (neither ALSA nor JACK); install "
+                      "python-rtmidi: pip install 'undertone-engine[realtime]'")
+
+
 class MidiForwarder:
     """Reads an rtmidi (ALSA/JACK) input on its own thread and posts engine events.
 
@@ -131,15 +146,15 @@ class MidiForwarder:
         from engine.events import EventBuffer
 
         try:
-            import mido
+            backend, _ = mido_backend()
             if virtual:
-                self.port = mido.open_input(virtual, virtual=True)
+                self.port = backend.open_input(virtual, virtual=True)
             else:
-                names = mido.get_input_names()
+                names = backend.get_input_names()
                 if port not in names:
                     raise DeviceError(f"no MIDI input {port!r}; available: "
                                       f"{', '.join(names) or '(none)'}")
-                self.port = mido.open_input(port)
+                self.port = backend.open_input(port)
         except (ImportError, OSError, RuntimeError) as exc:
             raise DeviceError(f"cannot open MIDI input ({exc}); install python-rtmidi: "
                               f"pip install 'undertone-engine[realtime]'") from None
