@@ -13,7 +13,8 @@ import sys
 
 from engine.errors import UndertoneError
 
-COMMANDS = ("demo", "render", "analyze", "presets", "paper", "bench", "play", "devices")
+COMMANDS = ("demo", "render", "analyze", "presets", "paper", "bench", "play", "devices", "map",
+            "find-undertone")
 
 EXIT_OK = 0
 EXIT_USAGE = 2
@@ -35,7 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
                                 parser_class=OneLineParser)
     sub.required = True
     for name in COMMANDS:
-        importlib.import_module(f"cli.cmd_{name}").register(sub)
+        importlib.import_module(f"cli.cmd_{name.replace('-', '_')}").register(sub)
     return parser
 
 
