@@ -28,28 +28,16 @@ import numpy as np
 
 from .errors import ParameterError
 
-EV_OFFSET = 0
-EV_KIND = 1
-EV_CHANNEL = 2
-EV_KEY = 3
-EV_NOTE_ID = 4
-EV_PARAM = 5
-EV_VALUE = 6
-EV_FIELDS = 7
-
-NOTE_ON = 1
-NOTE_OFF = 2
-PARAM = 3
-EXPRESSION = 4
-ALL_NOTES_OFF = 5
-ALL_SOUND_OFF = 6
+# The numbers live with the kernel that reads them (one definition; the engine
+# layer imports from the kernel layer, never the other way round).
+from .kernels.engine_block import (  # noqa: E402,F401
+    ALL_NOTES_OFF, ALL_SOUND_OFF, EV_CHANNEL, EV_FIELDS, EV_KEY, EV_KIND, EV_NOTE_ID, EV_OFFSET,
+    EV_PARAM, EV_VALUE, EXPR_BRIGHTNESS, EXPR_PRESSURE, EXPR_TUNING, EXPRESSION, NOTE_OFF,
+    NOTE_ON, PARAM)
 
 # Note expressions (CLAP's names); values: pressure 0..1 (scales the bow force up
 # to the pressure_force_n parameter), brightness 0..1 (moves the bow from the
 # fingerboard end of its range toward the bridge), tuning in semitones.
-EXPR_PRESSURE = 0
-EXPR_BRIGHTNESS = 1
-EXPR_TUNING = 2
 EXPRESSIONS = {"pressure": EXPR_PRESSURE, "brightness": EXPR_BRIGHTNESS, "tuning": EXPR_TUNING}
 
 

@@ -249,3 +249,14 @@ def test_poly_mode_steals_the_oldest_released_voice():
 def test_buffer_larger_than_max_block_is_refused(violin):
     with pytest.raises(Exception, match="expected"):
         violin.process(np.zeros((2048, 1), dtype=np.float32), None)
+
+
+def test_kernel_slots_match_the_parameter_table():
+    # engine_block names parameter ids as plain numbers (kernels import nothing above them).
+    for name, pid in (("P_FORCE", P.BOW_FORCE), ("P_SPEED", P.BOW_SPEED), ("P_BETA", P.BOW_BETA),
+                      ("P_PITCH", P.PITCH), ("P_CONTACT", P.BOW_CONTACT),
+                      ("P_GAIN", P.OUTPUT_GAIN), ("P_BEND", P.PITCH_BEND),
+                      ("P_DIRECTION", P.BOW_DIRECTION), ("P_VEL_SENS", P.VELOCITY_SENSITIVITY),
+                      ("P_PRESSURE_FORCE", P.PRESSURE_FORCE)):
+        assert getattr(EB, name) == pid, name
+    assert P.N_CONTROLS == EB.S.N_CTL
