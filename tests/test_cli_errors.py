@@ -124,3 +124,38 @@ def test_good_render_writes_24_bit_wav_and_reports_pitch(tmp_path):
 def test_float32_flac_is_refused(tmp_path):
     proc = undertone(*BASE, "--float32", "-o", str(tmp_path / "x.flac"))
     assert_clean_failure(proc, tmp_path, "FLAC")
+
+
+def test_presets_list_show_save_validate(tmp_path):
+    listing = undertone("presets")
+    assert listing.returncode == 0
+    names = [line.split()[0] for line in listing.stdout.splitlines() if line.strip()]
+    assert len(names) >= 16 and "violin" in names and "kimura-octave" in names
+    show = undertone("presets", "show", "violin")
+    assert show.returncode == 0 and "string E" in show.stdout and "bow_force_n" in show.stdout
+    out = tmp_path / "mine.toml"
+    saved = undertone("presets", "save", "mine", "--from", "cello", "--set", "bow_force_n=1.1",
+                      "-o", str(out))
+    assert saved.returncode == 0, saved.stderr
+    check = undertone("presets", "validate", str(out))
+    assert check.returncode == 0 and "mine" in check.stdout
+    from engine import presets as PR
+    assert PR.load_instrument(str(out)).params["bow_force_n"] == 1.1
+    bad = undertone("presets", "save", "x", "--set", "bow_force_n=99", "-o", str(tmp_path / "y.toml"))
+    assert bad.returncode == 2 and "bow_force_n" in bad.stderr
+    assert not (tmp_path / "y.toml").exists()
+
+
+def test_analyze_a_render_and_its_probe(tmp_path):
+    import json
+
+    wav, npz = tmp_path / "alf.wav", tmp_path / "alf.npz"
+    r = undertone("render", "--preset", "paper-steel-g", "--pressing-depth", "0.85", "--speed",
+                  "0.05", "--position", "0.1", "--duration", "2.5", "--probe", str(npz),
+                  "-o", str(wav), "--quiet")
+    assert r.returncode == 0, r.stderr
+    a = undertone("analyze", str(wav), "--probe", str(npz), "--json")
+    assert a.returncode == 0, a.stderr
+    report = json.loads(a.stdout)
+    assert report["probe"]["label"] == "ALF-2"
+    assert abs(report["audio"]["lowest_strong_line_hz"] / 196.9 - 1 / 1.9) < 0.03

@@ -2,6 +2,8 @@
 
 import math
 
+import numpy as np
+
 import pytest
 
 from engine import presets
@@ -39,3 +41,28 @@ def test_stopping_moves_the_effective_bow_position(render_bowed):
     res_oct, *_ = render_bowed("violin-g", force_n=0.5, speed_mps=SPEED, beta=0.1, pitch=12)
     assert res_open.beta_effective == pytest.approx(0.1)
     assert res_oct.beta_effective == pytest.approx(0.2)
+
+
+def test_the_exponential_friction_law_also_bows_in_tune():
+    import dataclasses
+
+    from engine import render as R
+    from engine.bow import FrictionSpec
+    from engine import analysis as A
+
+    pre = presets.load("violin-g")
+    f = pre.friction
+    exp_pre = dataclasses.replace(pre, friction=FrictionSpec("exponential", f.mu_s, f.mu_d,
+                                                             f.v0_mps))
+    controls = R.constant_controls(exp_pre, force_n=0.4, speed_mps=SPEED, beta=BETA_EFF)
+    res = R.render(exp_pre, controls, 2.5, keep_probe=True)
+    a = 48000
+    regime = A.classify(res.bow_velocity_mps[a:], res.stick[a:], 48000.0, pre.string.f0_hz,
+                        settle_s=0.0)
+    assert regime.label == "Helmholtz", regime
+    cents = 1200.0 * math.log2(A.pitch_hz(res.body[a:], 48000.0) / pre.string.f0_hz)
+    assert abs(cents) <= 5.0
+    # and it is a different law: the same bowing with the hyperbolic law differs
+    hyp = R.render(pre, R.constant_controls(pre, force_n=0.4, speed_mps=SPEED, beta=BETA_EFF),
+                   0.1)
+    assert not np.array_equal(hyp.body, res.body[: hyp.body.size])
