@@ -1,0 +1,837 @@
+"""Real-time playing through JACK: a GIL-free process callback that runs the engine.
+
+Callback rules (the audio thread; everything in ``_process`` and what it calls):
+
+* no allocation, no I/O, no logging, no blocking locks, no Python objects, no GIL;
+* always fill the whole buffer of every output port, every period, whatever
+  happens (stopping, no voices, more frames than the engine's max_block);
+* state crosses threads only through preallocated arrays: single-writer
+  counters, and one single-producer/single-consumer ring with fences.
+
+Why it is built this way (measured facts in shared/REALTIME.md): a Python audio
+callback waits for the GIL whenever another Python thread runs, and loses
+thousands of periods per 20 s; a compiled callback registered with libjack
+directly does not. So the callback is an ``@njit`` kernel behind a C entry point
+(``_native.CEntryPoint``), called by JACK's own thread. Its state reaches it
+through the ``void*`` argument as one int64 table of array addresses and shapes
+(numba freezes global arrays as constants, so state cannot live in globals), and
+the libjack functions it needs are called through their raw addresses (which
+keeps the kernel cacheable). The compiled callback contains no call into the
+Python C API (no ``numba_gil_ensure``); tests/test_realtime_jack.py checks the
+IR.
+
+Per period the callback
+
+1. applies events posted by the main thread (``post_events``) at offset 0;
+2. reads every JACK MIDI event of the period (lock-free, sample-accurate:
+   ``event.time`` is the frame inside this period) and turns it into engine
+   events with ``midi_kernel.translate_bytes`` at that offset, so the
+   MIDI-to-audio delay is constant: a note starts at its event's own frame of
+   the same cycle (JACK timestamps hardware MIDI one period after capture; the
+   outputs then reach the DAC after the playback latency JACK reports);
+3. runs ``engine_block.engine_process`` (in chunks of the engine's max_block if
+   JACK's buffer is larger) and copies the float32 output into the port buffers;
+4. records its own duration (``jack_get_time``, microseconds) into a ring, and
+   counts callbacks, missed periods, MIDI events and dropped events.
+
+Lifecycle (CLAP-style): ``JackStream(engine)`` [main-thread] opens the client and
+registers the ports; ``start()`` [main-thread] compiles or loads and warms every
+kernel, then activates; ``stop()`` [main-thread] fades out through an all-notes-off
+in the callback, deactivates and closes. While started, the engine belongs to the
+audio thread: change it with ``post_events``, not with its methods.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+import time
+
+import numpy as np
+from numba import carray, njit, types
+
+from .. import events as E
+from ..errors import DeviceError, ParameterError
+from ..kernels import engine_block as EB
+from ..kernels import midi_kernel as MK
+from ..kernels._flags import KERNEL
+from ..midi import DEFAULT_MAPPINGS
+from ..voice import BODY_FULL_SCALE_N, BRIDGE_FULL_SCALE_N
+from . import _native as N
+
+log = logging.getLogger(__name__)
+
+NO_SERVER_MESSAGE = "no JACK server running; start one with: jackd -d dummy -r 48000 -p 128"
+
+MAX_OUTPUTS = 64                 # Engine.activate allows 1..64 channels
+BLOCK_RING = 1 << 16             # block durations kept: ~175 s at 48 kHz / 128
+POST_RING = 1024                 # main -> audio event rows in flight
+MISS_LOG = 256                   # latest irregular frame-time steps kept (frame, periods lost)
+OFFLINE_MIDI = 256               # MIDI messages queued for an offline (warm/test) period
+OFFLINE_MIDI_BYTES = 8
+OFFLINE_BLOCKS = 4               # an offline period may be this many max_blocks long
+STOP_TIMEOUT_S = 1.0
+STOP_PERIODS = 3                 # periods to wait for the fade before deactivating
+
+# --- counters: int64, each written by one thread only ---------------------------------------
+C_CALLBACKS = 0          # audio: periods processed
+C_XRUNS = 1              # xrun thread: JACK xrun notifications (server-wide)
+C_MIDI_EVENTS = 2        # audio: MIDI messages read from the port
+C_DROPPED = 3            # audio: event rows that did not fit the period's event array
+C_BLOCK_MAX_US = 4       # audio: longest period since start
+C_MISSED = 5             # audio: periods skipped (frame time jumped by more than a period)
+C_LAST_FRAME = 6         # audio: jack_last_frame_time of the latest period
+C_FIRST_FRAME = 7        # audio: ... of the first period
+C_STOP_STAGE = 8         # audio: 0 playing, 1 fading (this period), 2 silent
+C_POST_TAIL = 9          # audio: rows of the post ring consumed
+C_CHUNKED = 10           # audio: periods longer than max_block (processed in chunks)
+C_SHUTDOWN = 11          # shutdown thread: the server went away
+C_STOP_REQ = 12          # main: 1 = fade out and go silent
+C_POST_HEAD = 13         # main: rows of the post ring published
+C_OFFLINE = 14           # main: 1 = an offline period (no JACK calls: warm-up, tests)
+C_OFFLINE_MIDI = 15      # main: MIDI messages queued for the offline period
+C_MISS_EVENTS = 16       # audio: irregular frame-time steps seen (rows written to ``misses``)
+N_COUNTERS = 17
+
+# --- the table handed to the callback as its void* --------------------------------------------
+T_FN_PORT_GET_BUFFER = 0
+T_FN_MIDI_EVENT_COUNT = 1
+T_FN_MIDI_EVENT_GET = 2
+T_FN_GET_TIME = 3
+T_FN_LAST_FRAME_TIME = 4
+T_CLIENT = 5
+T_MIDI_PORT = 6          # 0: no MIDI input
+T_N_OUT = 7
+T_MAX_BLOCK = 8
+T_BLOCK_RING = 9
+T_POST_RING = 10
+T_OUT_PORT = 16          # T_OUT_PORT + c: output port c
+T_ARRAYS = T_OUT_PORT + MAX_OUTPUTS
+DESC = 4                 # per array: address, shape[0], shape[1], shape[2]
+
+# (name, dtype, ndim): every array the callback reaches, in table order
+ARRAYS = (
+    ("ctr", np.int64, 1), ("ring", np.int64, 1), ("misses", np.int64, 2),
+    ("fconst", np.float64, 1),
+    ("out", np.float32, 2), ("events", np.float64, 2), ("chunk", np.float64, 2),
+    ("post", np.float64, 2), ("midi_ev", np.int64, 1),
+    ("omidi_len", np.int64, 2), ("omidi", np.uint8, 2), ("oout", np.float32, 2),
+    ("tstate", np.int64, 1), ("tfloat", np.float64, 1), ("maps", np.float64, 2),
+    ("order", np.int64, 1), ("phys", np.float64, 2), ("coef", np.float64, 3),
+    ("q", np.float64, 3), ("ist", np.int64, 2), ("fst", np.float64, 2),
+    ("ctl", np.float64, 2), ("tgt", np.float64, 2), ("alpha", np.float64, 1),
+    ("body", np.float64, 3), ("body_state", np.float64, 3), ("vinfo", np.int64, 2),
+    ("vflt", np.float64, 2), ("vparam", np.float64, 2), ("chparam", np.float64, 2),
+    ("gparam", np.float64, 1), ("eng", np.int64, 1), ("efl", np.float64, 1),
+    ("pmin", np.float64, 1), ("pmax", np.float64, 1), ("mix_body", np.float64, 1),
+    ("mix_bridge", np.float64, 1), ("probe_v", np.float64, 2),
+    ("probe_stick", np.uint8, 2), ("snap", np.float64, 2), ("snap_len", np.float64, 2),
+)
+_SLOT = {name: T_ARRAYS + DESC * i for i, (name, _, _) in enumerate(ARRAYS)}
+TABLE_SIZE = T_ARRAYS + DESC * len(ARRAYS)
+# Engine arrays, by the attribute names Engine.activate gives them.
+ENGINE_ARRAYS = tuple(name for name, _, _ in ARRAYS[ARRAYS.index(("order", np.int64, 1)):])
+
+S_CTR = _SLOT["ctr"]
+S_RING = _SLOT["ring"]
+S_MISSES = _SLOT["misses"]
+S_FCONST = _SLOT["fconst"]
+S_OUT = _SLOT["out"]
+S_EVENTS = _SLOT["events"]
+S_CHUNK = _SLOT["chunk"]
+S_POST = _SLOT["post"]
+S_MIDI_EV = _SLOT["midi_ev"]
+S_OMIDI_LEN = _SLOT["omidi_len"]
+S_OMIDI = _SLOT["omidi"]
+S_OOUT = _SLOT["oout"]
+S_TSTATE = _SLOT["tstate"]
+S_TFLOAT = _SLOT["tfloat"]
+S_MAPS = _SLOT["maps"]
+S_ORDER = _SLOT["order"]
+S_PHYS = _SLOT["phys"]
+S_COEF = _SLOT["coef"]
+S_Q = _SLOT["q"]
+S_IST = _SLOT["ist"]
+S_FST = _SLOT["fst"]
+S_CTL = _SLOT["ctl"]
+S_TGT = _SLOT["tgt"]
+S_ALPHA = _SLOT["alpha"]
+S_BODY = _SLOT["body"]
+S_BODY_STATE = _SLOT["body_state"]
+S_VINFO = _SLOT["vinfo"]
+S_VFLT = _SLOT["vflt"]
+S_VPARAM = _SLOT["vparam"]
+S_CHPARAM = _SLOT["chparam"]
+S_GPARAM = _SLOT["gparam"]
+S_ENG = _SLOT["eng"]
+S_EFL = _SLOT["efl"]
+S_PMIN = _SLOT["pmin"]
+S_PMAX = _SLOT["pmax"]
+S_MIX_BODY = _SLOT["mix_body"]
+S_MIX_BRIDGE = _SLOT["mix_bridge"]
+S_PROBE_V = _SLOT["probe_v"]
+S_PROBE_STICK = _SLOT["probe_stick"]
+S_SNAP = _SLOT["snap"]
+S_SNAP_LEN = _SLOT["snap_len"]
+
+FC_BODY_SCALE = 0
+FC_BRIDGE_SCALE = 1
+N_FCONST = 2
+
+U32_MASK = 0xFFFFFFFF
+OM_TIME = 0              # omidi_len columns: frame in the period, byte count
+OM_SIZE = 1
+
+# The C signatures JACK calls (jack/types.h): process int(uint32_t, void*), xrun int(void*),
+# shutdown void(void*).
+PROCESS_ARGS = (types.uint32, types.voidptr)
+ARG_ONLY = (types.voidptr,)
+# The callbacks are reached only through their C entries (_native.CEntryPoint), so
+# numba generates neither its CPython wrapper nor its cfunc wrapper for them (the
+# latter takes the GIL on its error path): their compiled code has no call into
+# the Python C API at all.
+CALLBACK = dict(KERNEL, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+
+
+# --- array views from the table (the callback's only way to its state) -------------------------
+@njit(**KERNEL)
+def _i64_1(tab, s):
+    return carray(N.voidptr(tab[s]), (tab[s + 1],), np.int64)
+
+
+@njit(**KERNEL)
+def _i64_2(tab, s):
+    return carray(N.voidptr(tab[s]), (tab[s + 1], tab[s + 2]), np.int64)
+
+
+@njit(**KERNEL)
+def _u8_2(tab, s):
+    return carray(N.voidptr(tab[s]), (tab[s + 1], tab[s + 2]), np.uint8)
+
+
+@njit(**KERNEL)
+def _f32_2(tab, s):
+    return carray(N.voidptr(tab[s]), (tab[s + 1], tab[s + 2]), np.float32)
+
+
+@njit(**KERNEL)
+def _f64_1(tab, s):
+    return carray(N.voidptr(tab[s]), (tab[s + 1],), np.float64)
+
+
+@njit(**KERNEL)
+def _f64_2(tab, s):
+    return carray(N.voidptr(tab[s]), (tab[s + 1], tab[s + 2]), np.float64)
+
+
+@njit(**KERNEL)
+def _f64_3(tab, s):
+    return carray(N.voidptr(tab[s]), (tab[s + 1], tab[s + 2], tab[s + 3]), np.float64)
+
+
+@njit(**KERNEL)
+def _push_row(events, n, ctr, kind, channel):
+    """Append an engine event at offset 0 (the period's start); count it if it does not fit."""
+    if n >= events.shape[0]:
+        ctr[C_DROPPED] += 1
+        return n
+    events[n, E.EV_OFFSET] = 0.0
+    events[n, E.EV_KIND] = kind
+    events[n, E.EV_CHANNEL] = channel
+    events[n, E.EV_KEY] = -1.0
+    events[n, E.EV_NOTE_ID] = -1.0
+    events[n, E.EV_PARAM] = -1.0
+    events[n, E.EV_VALUE] = 0.0
+    return n + 1
+
+
+@njit(**KERNEL)
+def _run_engine(tab, frames, out, events, n_events):
+    """engine_block.engine_process on the engine's arrays (the same call as Engine.process)."""
+    fconst = _f64_1(tab, S_FCONST)
+    EB.engine_process(
+        frames, out, events, n_events, _i64_1(tab, S_ORDER), _f64_2(tab, S_PHYS),
+        _f64_3(tab, S_COEF), _f64_3(tab, S_Q), _i64_2(tab, S_IST), _f64_2(tab, S_FST),
+        _f64_2(tab, S_CTL), _f64_2(tab, S_TGT), _f64_1(tab, S_ALPHA), _f64_3(tab, S_BODY),
+        _f64_3(tab, S_BODY_STATE), fconst[FC_BODY_SCALE], fconst[FC_BRIDGE_SCALE],
+        _i64_2(tab, S_VINFO), _f64_2(tab, S_VFLT), _f64_2(tab, S_VPARAM),
+        _f64_2(tab, S_CHPARAM), _f64_1(tab, S_GPARAM), _i64_1(tab, S_ENG), _f64_1(tab, S_EFL),
+        _f64_1(tab, S_PMIN), _f64_1(tab, S_PMAX), _f64_1(tab, S_MIX_BODY),
+        _f64_1(tab, S_MIX_BRIDGE), _f64_2(tab, S_PROBE_V), _u8_2(tab, S_PROBE_STICK),
+        _f64_2(tab, S_SNAP), _f64_2(tab, S_SNAP_LEN))
+
+
+@njit(**CALLBACK)
+def _process(nframes, arg):
+    """[audio-thread] JACK's process callback: one period in, every port buffer filled."""
+    tab = carray(arg, (TABLE_SIZE,), np.int64)
+    ctr = _i64_1(tab, S_CTR)
+    offline = ctr[C_OFFLINE] != 0
+    t0 = 0
+    if not offline:
+        t0 = N.call_u64(tab[T_FN_GET_TIME])
+    n = np.int64(nframes)
+    n_out = tab[T_N_OUT]
+    events = _f64_2(tab, S_EVENTS)
+    out = _f32_2(tab, S_OUT)
+    n_ev = 0
+
+    # Missed periods: the cycle's frame time advances by exactly one period per call.
+    # A cycle JACK ran without us is time the engine never saw: everything still
+    # sounding is a period late from then on (until it is silenced), so log where.
+    if not offline:
+        frame = N.call_u32_ptr(tab[T_FN_LAST_FRAME_TIME], tab[T_CLIENT])
+        if ctr[C_CALLBACKS] == 0:
+            ctr[C_FIRST_FRAME] = frame
+        elif n > 0:
+            step = (frame - ctr[C_LAST_FRAME]) & U32_MASK
+            if step != n:
+                lost = max(step // n - 1, 0)
+                ctr[C_MISSED] += lost
+                misses = _i64_2(tab, S_MISSES)
+                row = ctr[C_MISS_EVENTS] % misses.shape[0]
+                misses[row, 0] = frame
+                misses[row, 1] = lost
+                ctr[C_MISS_EVENTS] += 1
+        ctr[C_LAST_FRAME] = frame
+
+    # Stopping: an all-notes-off and a fade in one period, then silence.
+    stage = ctr[C_STOP_STAGE]
+    if stage == 0 and ctr[C_STOP_REQ] != 0:
+        stage = 1
+        n_ev = _push_row(events, n_ev, ctr, E.ALL_NOTES_OFF, -1.0)
+
+    # Events posted by the main thread: rows [tail, head) of the ring, at offset 0.
+    # (Not in an offline period: rows posted before start() wait for the first real one.)
+    head = ctr[C_POST_HEAD]
+    N.fence_acquire()            # the rows were written before head was published
+    tail = ctr[C_POST_TAIL]
+    if head != tail and not offline:
+        post = _f64_2(tab, S_POST)
+        cap = post.shape[0]
+        while tail < head:
+            row = tail % cap
+            if n_ev < events.shape[0]:
+                for f in range(E.EV_FIELDS):
+                    events[n_ev, f] = post[row, f]
+                events[n_ev, E.EV_OFFSET] = 0.0
+                n_ev += 1
+            else:
+                ctr[C_DROPPED] += 1
+            tail += 1
+        N.fence_release()        # done reading the rows before the writer may reuse them
+        ctr[C_POST_TAIL] = tail
+
+    # MIDI: every event of this period, at its own frame.
+    tstate = _i64_1(tab, S_TSTATE)
+    tfloat = _f64_1(tab, S_TFLOAT)
+    maps = _f64_2(tab, S_MAPS)
+    if offline:
+        lens = _i64_2(tab, S_OMIDI_LEN)
+        msgs = _u8_2(tab, S_OMIDI)
+        count = min(ctr[C_OFFLINE_MIDI], lens.shape[0])
+        for i in range(count):
+            n_ev = MK.translate_bytes(msgs[i], lens[i, OM_SIZE], lens[i, OM_TIME], tstate,
+                                      tfloat, maps, events, n_ev)
+            ctr[C_MIDI_EVENTS] += 1
+    elif tab[T_MIDI_PORT] != 0:
+        mbuf = N.call_ptr_ptr_u32(tab[T_FN_PORT_GET_BUFFER], tab[T_MIDI_PORT], nframes)
+        if mbuf != 0:
+            midi_ev = _i64_1(tab, S_MIDI_EV)
+            ev_addr = tab[S_MIDI_EV]
+            count = N.call_u32_ptr(tab[T_FN_MIDI_EVENT_COUNT], mbuf)
+            for i in range(count):
+                if N.call_i32_ptr_ptr_u32(tab[T_FN_MIDI_EVENT_GET], ev_addr, mbuf, i) != 0:
+                    continue
+                t = midi_ev[N.MIDI_EVENT_TIME] & U32_MASK
+                size = midi_ev[N.MIDI_EVENT_SIZE]
+                data = midi_ev[N.MIDI_EVENT_BUFFER]
+                if data == 0 or size <= 0:
+                    continue
+                msg = carray(N.voidptr(data), (size,), np.uint8)
+                n_ev = MK.translate_bytes(msg, size, t, tstate, tfloat, maps, events, n_ev)
+                ctr[C_MIDI_EVENTS] += 1
+    dropped = tstate[MK.T_DROPPED]       # the translator counts what did not fit
+    if dropped != 0:
+        ctr[C_DROPPED] += dropped
+        tstate[MK.T_DROPPED] = 0
+
+    # Audio: the engine in chunks of at most max_block, events moved to their chunk.
+    # The rows are in time order: stop and posted rows at 0 first, then the MIDI
+    # events, which JACK keeps sorted by time.
+    max_block = tab[T_MAX_BLOCK]
+    chunk = _f64_2(tab, S_CHUNK)
+    if n > max_block:
+        ctr[C_CHUNKED] += 1
+    start = 0
+    i_ev = 0
+    while start < n:
+        frames = min(max_block, n - start)
+        end = start + frames
+        k = 0
+        while i_ev < n_ev and (events[i_ev, E.EV_OFFSET] < end or end == n):
+            for f in range(E.EV_FIELDS):
+                chunk[k, f] = events[i_ev, f]
+            chunk[k, E.EV_OFFSET] = max(events[i_ev, E.EV_OFFSET] - start, 0.0)
+            k += 1
+            i_ev += 1
+        if stage >= 2:
+            for i in range(frames):
+                for c in range(out.shape[1]):
+                    out[i, c] = 0.0
+        else:
+            _run_engine(tab, frames, out, chunk, k)
+        if stage == 1:               # fade to silence over this period: no click at stop
+            for i in range(frames):
+                g = np.float32(1.0 - (start + i + 1) / n)
+                for c in range(out.shape[1]):
+                    out[i, c] *= g
+        if offline:
+            oout = _f32_2(tab, S_OOUT)
+            for i in range(min(frames, oout.shape[0] - start)):
+                for c in range(out.shape[1]):
+                    oout[start + i, c] = out[i, c]
+        else:
+            for c in range(n_out):
+                buf = N.call_ptr_ptr_u32(tab[T_FN_PORT_GET_BUFFER], tab[T_OUT_PORT + c],
+                                         nframes)
+                if buf == 0:
+                    continue
+                dst = carray(N.voidptr(buf), (n,), np.float32)
+                src_c = min(c, out.shape[1] - 1)
+                for i in range(frames):
+                    dst[start + i] = out[i, src_c]
+        start = end
+    if stage == 1:
+        stage = 2
+    ctr[C_STOP_STAGE] = stage
+
+    # Timing: this period's duration into the ring.
+    if not offline:
+        dt = N.call_u64(tab[T_FN_GET_TIME]) - t0
+        ring = _i64_1(tab, S_RING)
+        ring[ctr[C_CALLBACKS] % ring.shape[0]] = dt
+        if dt > ctr[C_BLOCK_MAX_US]:
+            ctr[C_BLOCK_MAX_US] = dt
+        ctr[C_CALLBACKS] += 1
+    return np.int32(0)
+
+
+@njit(**CALLBACK)
+def _xrun(arg):
+    """[xrun-thread] JACK's xrun callback: count it."""
+    ctr = carray(arg, (N_COUNTERS,), np.int64)
+    ctr[C_XRUNS] += 1
+    return np.int32(0)
+
+
+@njit(**CALLBACK)
+def _shutdown(arg):
+    """[any-thread] JACK's on-shutdown callback: the server is gone; remember it."""
+    ctr = carray(arg, (N_COUNTERS,), np.int64)
+    ctr[C_SHUTDOWN] = 1
+
+
+@njit(**KERNEL)
+def _post(ctr, post, rows, n):
+    """[main-thread] Publish ``rows[:n]`` to the callback; return how many fitted."""
+    cap = post.shape[0]
+    head = ctr[C_POST_HEAD]
+    N.fence_acquire()                # see the callback's latest tail
+    room = cap - (head - ctr[C_POST_TAIL])
+    k = min(n, room)
+    for i in range(k):
+        row = (head + i) % cap
+        for f in range(E.EV_FIELDS):
+            post[row, f] = rows[i, f]
+    N.fence_release()                # the rows are visible before the new head
+    ctr[C_POST_HEAD] = head + k
+    return k
+
+
+class CallbackState:
+    """Every array the callback reaches, and the table of their addresses.
+
+    Built on the main thread from an active engine and a translator; nothing is
+    allocated afterwards. ``run_offline`` runs one period of the callback without
+    JACK (warm-up, and tests that compare it with ``Engine.process``).
+
+    [main-thread] for everything; the arrays then belong to the audio thread.
+    """
+
+    def __init__(self, engine, *, mappings=None, max_events: int | None = None):
+        if not engine.active:
+            raise ParameterError("the engine is not active; activate() it first")
+        inst = engine.instrument
+        self.engine = engine
+        self.tstate, self.tfloat, self.maps = MK.build_translator(
+            mappings if mappings is not None else (inst.midi_map or DEFAULT_MAPPINGS),
+            pitch_bend_range_semitones=inst.pitch_bend_range_semitones, mpe=inst.mpe)
+        cap = int(max_events or engine.order.shape[0])
+        if cap > engine.order.shape[0]:
+            raise ParameterError(f"max_events {cap} is more than the engine's "
+                                 f"{engine.order.shape[0]} events per block")
+        self.ctr = np.zeros(N_COUNTERS, dtype=np.int64)
+        self.ring = np.zeros(BLOCK_RING, dtype=np.int64)
+        self.misses = np.zeros((MISS_LOG, 2), dtype=np.int64)
+        self.fconst = np.zeros(N_FCONST)
+        self.fconst[FC_BODY_SCALE] = 1.0 / BODY_FULL_SCALE_N
+        self.fconst[FC_BRIDGE_SCALE] = 1.0 / BRIDGE_FULL_SCALE_N
+        self.out = np.zeros((engine.max_block, engine.channels), dtype=np.float32)
+        self.events = np.zeros((cap, E.EV_FIELDS))
+        self.chunk = np.zeros((cap, E.EV_FIELDS))
+        self.post = np.zeros((POST_RING, E.EV_FIELDS))
+        self.midi_ev = np.zeros(N.MIDI_EVENT_WORDS, dtype=np.int64)
+        self.omidi_len = np.zeros((OFFLINE_MIDI, 2), dtype=np.int64)
+        self.omidi = np.zeros((OFFLINE_MIDI, OFFLINE_MIDI_BYTES), dtype=np.uint8)
+        self.oout = np.zeros((OFFLINE_BLOCKS * engine.max_block, engine.channels),
+                             dtype=np.float32)
+        self.table = np.zeros(TABLE_SIZE, dtype=np.int64)
+        self.table[T_MAX_BLOCK] = engine.max_block
+        self.table[T_BLOCK_RING] = BLOCK_RING
+        self.table[T_POST_RING] = POST_RING
+        self._arrays = {}
+        for name, dtype, ndim in ARRAYS:
+            arr = getattr(engine, name) if name in ENGINE_ARRAYS else getattr(self, name)
+            if arr.dtype != dtype or arr.ndim != ndim or not arr.flags.c_contiguous:
+                raise ParameterError(f"callback array {name}: {arr.dtype} {arr.ndim}-d "
+                                     f"{'C' if arr.flags.c_contiguous else 'strided'}; "
+                                     f"expected C-contiguous {np.dtype(dtype)} {ndim}-d")
+            s = _SLOT[name]
+            self.table[s] = arr.ctypes.data
+            self.table[s + 1: s + 1 + ndim] = arr.shape
+            self._arrays[name] = arr      # the table holds raw addresses: keep them alive
+
+    @property
+    def address(self) -> int:
+        """The ``void*`` JACK passes to the process callback."""
+        return self.table.ctypes.data
+
+    @property
+    def counters_address(self) -> int:
+        return self.ctr.ctypes.data
+
+    def bind_jack(self, jack: N.LibJack, client, midi_port, out_ports) -> None:
+        """[main-thread, inactive] Store the client, ports and libjack addresses."""
+        t = self.table
+        t[T_FN_PORT_GET_BUFFER] = jack.address("jack_port_get_buffer")
+        t[T_FN_MIDI_EVENT_COUNT] = jack.address("jack_midi_get_event_count")
+        t[T_FN_MIDI_EVENT_GET] = jack.address("jack_midi_event_get")
+        t[T_FN_GET_TIME] = jack.address("jack_get_time")
+        t[T_FN_LAST_FRAME_TIME] = jack.address("jack_last_frame_time")
+        t[T_CLIENT] = client or 0
+        t[T_MIDI_PORT] = midi_port or 0
+        t[T_N_OUT] = len(out_ports)
+        for c, p in enumerate(out_ports):
+            t[T_OUT_PORT + c] = p
+
+    def run_offline(self, entry, nframes: int, midi=()) -> np.ndarray:
+        """[main-thread, not running] One callback period without JACK; returns the output
+        (nframes x channels float32, a copy).
+
+        ``midi``: (frame, bytes) pairs, translated like the port's events. Rows
+        posted with ``post_rows`` stay queued for the first period JACK runs.
+        ``entry`` is the process CEntryPoint (its address is called through ctypes,
+        exactly as JACK calls it). ``nframes`` may be up to OFFLINE_BLOCKS *
+        max_block (a period longer than max_block runs in chunks, as with JACK).
+        """
+        if not (0 <= nframes <= self.oout.shape[0]):
+            raise ParameterError(f"nframes {nframes} is out of range; allowed 0 .. "
+                                 f"{self.oout.shape[0]} frames")
+        midi = list(midi)
+        if len(midi) > OFFLINE_MIDI:
+            raise ParameterError(f"{len(midi)} MIDI messages; at most {OFFLINE_MIDI} offline")
+        for i, (frame, data) in enumerate(midi):
+            data = bytes(data)[:OFFLINE_MIDI_BYTES]
+            self.omidi_len[i] = (frame, len(data))
+            self.omidi[i, : len(data)] = np.frombuffer(data, dtype=np.uint8)
+        self.ctr[C_OFFLINE_MIDI] = len(midi)
+        self.ctr[C_OFFLINE] = 1
+        try:
+            fn = N.PROCESS_CALLBACK(entry.address)
+            fn(nframes, self.address)
+        finally:
+            self.ctr[C_OFFLINE] = 0
+            self.ctr[C_OFFLINE_MIDI] = 0
+        return self.oout[:nframes].copy()
+
+    def post_rows(self, rows: np.ndarray) -> int:
+        """[main-thread] Queue event rows for the next period; returns how many fitted."""
+        rows = np.ascontiguousarray(rows, dtype=np.float64).reshape(-1, E.EV_FIELDS)
+        return int(_post(self.ctr, self.post, rows, rows.shape[0]))
+
+    def reset_counters(self) -> None:
+        """[main-thread, not running]"""
+        keep = self.ctr[C_POST_HEAD], self.ctr[C_POST_TAIL]
+        self.ctr[:] = 0
+        self.ctr[C_POST_HEAD], self.ctr[C_POST_TAIL] = keep
+        self.ring[:] = 0
+        self.misses[:] = 0
+
+
+_ENTRIES: dict = {}
+
+
+def entry_points() -> dict:
+    """[main-thread] The C entries of the callbacks, compiled (or loaded) once per process.
+
+    Keys: "process" int(uint32_t, void*), "xrun" int(void*), "shutdown" void(void*).
+    """
+    if not _ENTRIES:
+        _ENTRIES["process"] = N.CEntryPoint(_process, PROCESS_ARGS, "undertone_jack_process")
+        _ENTRIES["xrun"] = N.CEntryPoint(_xrun, ARG_ONLY, "undertone_jack_xrun")
+        _ENTRIES["shutdown"] = N.CEntryPoint(_shutdown, ARG_ONLY, "undertone_jack_shutdown",
+                                             void_return=True)
+        # the main-thread side of the post ring, compiled before the audio starts
+        _post.compile((types.int64[::1], types.float64[:, ::1], types.float64[:, ::1],
+                       types.int64))
+    return _ENTRIES
+
+
+class JackStream:
+    """The engine as a JACK client: audio out, MIDI in, the callback compiled.
+
+    ``engine``: an :class:`engine.engine.Engine`. If it is active, its sample rate
+    must be JACK's; if not, it is activated with JACK's rate, max_block = JACK's
+    buffer size and 2 channels. One output port per engine channel
+    (``out_1``, ``out_2``, ...), and a MIDI input ``midi_in`` if ``midi_port``.
+    ``connect_to_system``: connect the outputs to the physical playback ports at
+    start. ``mappings``: the MIDI controller table (default: the instrument's, else
+    ``engine.midi.DEFAULT_MAPPINGS``).
+
+    Raises DeviceError (one line) when no JACK server runs or the client cannot
+    be opened.
+    """
+
+    def __init__(self, engine, *, client_name: str = "undertone", midi_port: bool = True,
+                 connect_to_system: bool = True, mappings=None):
+        """[main-thread] Open the client and register the ports; no audio runs yet."""
+        if not isinstance(client_name, str) or not client_name:
+            raise ParameterError(f"client_name must be a non-empty string, got {client_name!r}")
+        self._client = None
+        self._started = False
+        self._closed = True          # until the client is open: stop() has nothing to do
+        self.engine = engine
+        self.connect_to_system = bool(connect_to_system)
+        self._jack = N.load_libjack()
+        status = ctypes.c_int(0)
+        client = self._jack.jack_client_open(client_name.encode(), N.JACK_NO_START_SERVER,
+                                             ctypes.byref(status))
+        if not client:
+            if status.value & (N.JACK_SERVER_FAILED | N.JACK_SERVER_ERROR):
+                raise DeviceError(NO_SERVER_MESSAGE)
+            raise DeviceError(f"cannot open JACK client {client_name!r} "
+                              f"(jack_status 0x{status.value:x})")
+        self._client = client
+        self._closed = False
+        try:
+            self.client_name = self._jack.jack_get_client_name(client).decode()
+            self.sample_rate = int(self._jack.jack_get_sample_rate(client))
+            self.buffer_size = int(self._jack.jack_get_buffer_size(client))
+            if engine.active:
+                if engine.sample_rate_hz != self.sample_rate:
+                    raise DeviceError(f"JACK runs at {self.sample_rate} Hz but the engine is "
+                                      f"active at {engine.sample_rate_hz:g} Hz; activate it at "
+                                      f"{self.sample_rate} Hz")
+                if engine.max_block < self.buffer_size:
+                    log.info("JACK buffer %d > engine max_block %d: periods run in chunks",
+                             self.buffer_size, engine.max_block)
+            else:
+                engine.activate(float(self.sample_rate), self.buffer_size, channels=2)
+            self.state = CallbackState(engine, mappings=mappings)
+            self._out_ports = []
+            for c in range(engine.channels):
+                port = self._register(f"out_{c + 1}", N.JACK_DEFAULT_AUDIO_TYPE,
+                                      N.JACK_PORT_IS_OUTPUT | N.JACK_PORT_IS_TERMINAL)
+                self._out_ports.append(port)
+            self._midi_port = None
+            if midi_port:
+                self._midi_port = self._register("midi_in", N.JACK_DEFAULT_MIDI_TYPE,
+                                                 N.JACK_PORT_IS_INPUT | N.JACK_PORT_IS_TERMINAL)
+            self.state.bind_jack(self._jack, client, self._midi_port, self._out_ports)
+        except BaseException:
+            self._jack.jack_client_close(client)
+            self._client = None
+            self._closed = True
+            raise
+
+    def _register(self, name: str, port_type: bytes, flags: int):
+        port = self._jack.jack_port_register(self._client, name.encode(), port_type, flags, 0)
+        if not port:
+            raise DeviceError(f"cannot register JACK port {self.client_name}:{name}")
+        return port
+
+    # --- names ---------------------------------------------------------------------
+    @property
+    def output_port_names(self) -> list[str]:
+        """Full names of the audio outputs, e.g. ["undertone:out_1", "undertone:out_2"]."""
+        return [self._jack.jack_port_name(p).decode() for p in self._out_ports]
+
+    @property
+    def midi_port_name(self) -> str | None:
+        """Full name of the MIDI input, e.g. "undertone:midi_in" (None without one)."""
+        if self._midi_port is None:
+            return None
+        return self._jack.jack_port_name(self._midi_port).decode()
+
+    def playback_latency_frames(self) -> tuple[int, int]:
+        """[main-thread, active] (min, max) frames from our outputs to the playback
+        hardware, as JACK reports them (measured here, dummy driver in JACK2's default
+        asynchronous mode: 256 frames, two periods of 128)."""
+        rng = (ctypes.c_uint32 * 2)()
+        self._jack.jack_port_get_latency_range(self._out_ports[0], N.JACK_PLAYBACK_LATENCY,
+                                               ctypes.byref(rng))
+        return int(rng[0]), int(rng[1])
+
+    # --- lifecycle ---------------------------------------------------------------------
+    def start(self) -> None:
+        """[main-thread, inactive] Compile or load and warm the callbacks, then activate.
+
+        Nothing is compiled once JACK calls us: every kernel runs once offline first.
+        """
+        if self._closed:
+            raise DeviceError("this JACK stream is closed; open a new JackStream")
+        if self._started:
+            return
+        entries = entry_points()
+        self._entries = entries
+        # Warm: one full-size period through the C entry, with a MIDI message the
+        # translator handles (reset-all-controllers) -- then forget it all.
+        warm_frames = min(self.buffer_size, self.state.oout.shape[0])
+        self.state.run_offline(entries["process"], warm_frames, [(0, bytes((0xB0, 121, 0)))])
+        self.state.post_rows(np.zeros((0, E.EV_FIELDS)))
+        self.engine.reset()
+        MK.reset_translator(self.state.tstate, self.state.tfloat)
+        self.state.tstate[MK.T_DROPPED] = 0
+        self.state.reset_counters()
+        j, c = self._jack, self._client
+        if j.jack_set_process_callback(c, entries["process"].address, self.state.address):
+            raise DeviceError("jack_set_process_callback failed")
+        if j.jack_set_xrun_callback(c, entries["xrun"].address, self.state.counters_address):
+            raise DeviceError("jack_set_xrun_callback failed")
+        j.jack_on_shutdown(c, entries["shutdown"].address, self.state.counters_address)
+        if j.jack_activate(c):
+            raise DeviceError(f"cannot activate JACK client {self.client_name}")
+        self._started = True
+        if self.connect_to_system:
+            self._connect_system()
+
+    def _connect_system(self) -> None:
+        playback = self._jack.get_ports(self._client, None, N.JACK_DEFAULT_AUDIO_TYPE,
+                                        N.JACK_PORT_IS_PHYSICAL | N.JACK_PORT_IS_INPUT)
+        names = self.output_port_names
+        if not playback:
+            log.warning("no physical playback ports to connect %s to", ", ".join(names))
+            return
+        pairs = list(zip(names, playback))
+        if len(names) == 1 and len(playback) > 1:     # mono: both speakers
+            pairs.append((names[0], playback[1]))
+        for src, dst in pairs:
+            if self.connect(src, dst):
+                log.warning("cannot connect %s to %s", src, dst)
+
+    def connect(self, source: str, destination: str) -> int:
+        """[main-thread, active] jack_connect; returns 0 on success (or already connected)."""
+        rc = self._jack.jack_connect(self._client, source.encode(), destination.encode())
+        return 0 if rc in (0, 17) else rc      # 17: EEXIST
+
+    def post_events(self, rows) -> int:
+        """[main-thread] Send engine event rows (an EventBuffer or (n, 7) array) to the
+        callback; they apply at the start of the next period (their offsets are
+        ignored), before that period's MIDI. Rows posted before start() wait for the
+        first period. Returns how many were queued (the ring holds POST_RING rows;
+        lock-free, never blocks)."""
+        if isinstance(rows, E.EventBuffer):
+            rows = rows.rows()
+        return self.state.post_rows(rows)
+
+    def stop(self) -> None:
+        """[main-thread] Fade out (all notes off in the callback), deactivate, close.
+
+        Safe to call twice, and after the server has gone. The engine is reset
+        afterwards (its parameters are kept).
+        """
+        if self._closed:
+            return
+        try:
+            if self._started and not self.state.ctr[C_SHUTDOWN]:
+                ctr = self.state.ctr
+                ctr[C_STOP_REQ] = 1
+                period_s = self.buffer_size / self.sample_rate
+                deadline = time.monotonic() + STOP_TIMEOUT_S
+                while ctr[C_STOP_STAGE] < 2 and time.monotonic() < deadline:
+                    time.sleep(period_s / 2)
+                # the faded period is in JACK's hands; let it reach the outputs
+                time.sleep(STOP_PERIODS * period_s)
+                self._jack.jack_deactivate(self._client)
+        finally:
+            self._started = False
+            self._closed = True
+            if self._client:
+                self._jack.jack_client_close(self._client)
+                self._client = None
+            if self.engine.active:
+                self.engine.reset()
+
+    close = stop
+
+    def __enter__(self):
+        self.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+
+    def __del__(self):
+        try:
+            self.stop()
+        except Exception:
+            pass
+
+    # --- measurements ---------------------------------------------------------------------
+    def block_times_us(self, first: int = 0, last: int | None = None) -> np.ndarray:
+        """[main-thread] Durations (microseconds) of callbacks number first..last-1
+        (default: all so far); only the latest BLOCK_RING are kept."""
+        done = int(self.state.ctr[C_CALLBACKS])
+        last = done if last is None else min(int(last), done)
+        first = max(int(first), last - BLOCK_RING, 0)
+        idx = np.arange(first, last) % BLOCK_RING
+        return self.state.ring[idx].astype(np.float64)
+
+    def missed_periods_log(self) -> list[tuple[int, int]]:
+        """[main-thread] The latest MISS_LOG irregular steps of the frame time, oldest
+        first: (JACK frame time of the period after the gap, periods lost)."""
+        k = int(self.state.ctr[C_MISS_EVENTS])
+        rows = [(k - i - 1) % MISS_LOG for i in range(min(k, MISS_LOG))][::-1]
+        return [(int(self.state.misses[r, 0]), int(self.state.misses[r, 1])) for r in rows]
+
+    def stats(self) -> dict:
+        """[main-thread] Counters since start, and block-time percentiles of the
+        latest BLOCK_RING periods."""
+        ctr = self.state.ctr.copy()
+        us = self.block_times_us(0, int(ctr[C_CALLBACKS]))
+        p50, p99 = (np.percentile(us, [50, 99]) if us.size else (float("nan"), float("nan")))
+        return {
+            "client_name": self.client_name,
+            "callbacks": int(ctr[C_CALLBACKS]),
+            "xruns": int(ctr[C_XRUNS]),
+            "missed_periods": int(ctr[C_MISSED]),
+            "midi_events": int(ctr[C_MIDI_EVENTS]),
+            "dropped_events": int(ctr[C_DROPPED]),
+            "chunked_periods": int(ctr[C_CHUNKED]),
+            "block_us_p50": float(p50),
+            "block_us_p99": float(p99),
+            "block_us_max": float(ctr[C_BLOCK_MAX_US]),
+            "buffer_size": self.buffer_size,
+            "sample_rate": self.sample_rate,
+            "first_frame": int(ctr[C_FIRST_FRAME]),
+            "server_shutdown": bool(ctr[C_SHUTDOWN]),
+        }
+
+    def __repr__(self) -> str:
+        state = "closed" if self._closed else ("running" if self._started else "open")
+        return (f"JackStream(client_name={getattr(self, 'client_name', '?')!r}, {state}, "
+                f"sample_rate={getattr(self, 'sample_rate', 0)}, "
+                f"buffer_size={getattr(self, 'buffer_size', 0)}, "
+                f"midi_port={getattr(self, '_midi_port', None) is not None}, "
+                f"connect_to_system={self.connect_to_system})")
