@@ -31,7 +31,7 @@ def _jack() -> list[str]:
     import ctypes
 
     status = ctypes.c_int(0)
-    client = jack.jack_client_open(b"undertone-devices", N.JACK_NO_START_SERVER,
+    client = N.open_client(jack, b"undertone-devices", N.JACK_NO_START_SERVER,
                                    ctypes.byref(status))
     if not client:
         return ["(no JACK server running; start one with: jackd -d dummy -r 48000 -p 128)"]

@@ -107,6 +107,10 @@ def _play_jack(args, engine, stop) -> dict:
         stream.stop()
     stats = stream.stats()
     stats["seconds"] = seconds
+    # The callback faded every note to silence before the client was closed.
+    from engine.adapters.jack_rt import C_STOP_STAGE
+    stats["stopped_cleanly"] = bool(stream.state.ctr[C_STOP_STAGE] >= 2
+                                    or stats.get("server_shutdown"))
     if forwarder:
         stats["midi_events"] += forwarder.count
     return stats

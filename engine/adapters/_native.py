@@ -29,7 +29,10 @@ meant for [audio-thread] kernels.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
+import os
+import sys
 import ctypes.util
 
 from llvmlite import ir
@@ -125,6 +128,34 @@ class LibJack:
             i += 1
         self.jack_free(ctypes.cast(arr, ctypes.c_void_p))
         return names
+
+
+@contextlib.contextmanager
+def quiet_stderr():
+    """Silence C-level stderr (libjack prints its connection attempts) for a moment.
+
+    [main-thread] only: it swaps file descriptor 2, so keep it around calls
+    like jack_client_open, never around anything that runs while audio plays.
+    """
+    try:
+        sys.stderr.flush()
+    except Exception:
+        pass
+    saved = os.dup(2)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(devnull)
+
+
+def open_client(jack, name: bytes, options: int, status) -> int:
+    """jack_client_open without libjack's chatter on stderr when no server runs."""
+    with quiet_stderr():
+        return jack.jack_client_open(name, options, status)
 
 
 def load_libjack() -> LibJack:

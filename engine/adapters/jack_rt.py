@@ -615,7 +615,7 @@ class JackStream:
         self.connect_to_system = bool(connect_to_system)
         self._jack = N.load_libjack()
         status = ctypes.c_int(0)
-        client = self._jack.jack_client_open(client_name.encode(), N.JACK_NO_START_SERVER,
+        client = N.open_client(self._jack, client_name.encode(), N.JACK_NO_START_SERVER,
                                              ctypes.byref(status))
         if not client:
             if status.value & (N.JACK_SERVER_FAILED | N.JACK_SERVER_ERROR):
