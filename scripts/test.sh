@@ -37,4 +37,15 @@ trap cleanup EXIT
 
 # In CI the real-time tests must run: a missing JACK server fails them instead of skipping.
 if [ "${CI:-}" = "true" ]; then export UNDERTONE_REQUIRE_JACK=1; fi
-.venv/bin/python -m pytest -q "$@"
+if [ "$#" -gt 0 ]; then
+  .venv/bin/python -m pytest -q "$@"
+  exit $?
+fi
+# The real-time tests first, in a fresh process on a quiet machine (they measure
+# xruns against JACK's C example client); then everything else.
+rt_tests="tests/test_realtime_jack.py tests/test_play_cli.py"
+rt_status=0
+.venv/bin/python -m pytest -q $rt_tests || rt_status=$?
+rest_status=0
+.venv/bin/python -m pytest -q $(printf -- '--ignore=%s ' $rt_tests) || rest_status=$?
+[ "$rt_status" = 0 ] && [ "$rest_status" = 0 ]

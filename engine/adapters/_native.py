@@ -152,6 +152,19 @@ def quiet_stderr():
         os.close(devnull)
 
 
+MCL_CURRENT = 1
+MCL_FUTURE = 2
+
+
+def lock_memory() -> bool:
+    """mlockall(MCL_CURRENT | MCL_FUTURE); False (and nothing else) when not permitted."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0
+    except (OSError, AttributeError):
+        return False
+
+
 def open_client(jack, name: bytes, options: int, status) -> int:
     """jack_client_open without libjack's chatter on stderr when no server runs."""
     with quiet_stderr():

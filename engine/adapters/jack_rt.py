@@ -695,6 +695,9 @@ class JackStream:
             return
         entries = entry_points()
         self._entries = entries
+        # Lock every page of the process in memory: a page fault in the callback
+        # (a page swapped out or being compacted) stalls it for milliseconds.
+        N.lock_memory()
         # Warm: one full-size period through the C entry, with a MIDI message the
         # translator handles (reset-all-controllers) -- then forget it all.
         warm_frames = min(self.buffer_size, self.state.oout.shape[0])
