@@ -36,6 +36,7 @@ from engine.adapters.map_cache import CellCache, default_cache_dir
 from engine.errors import AudioFileError, OptionalDependencyError, ParameterError
 
 from .progress import ProgressBar
+from cli.plotting import require_matplotlib as _shared_require
 
 FIGURE_FORMATS = {".png": "PNG", ".pdf": "PDF", ".svg": "SVG"}
 DPI = 130
@@ -172,15 +173,7 @@ def _sigterm_as_interrupt():
 
 
 def require_matplotlib():
-    """matplotlib's Figure class (Agg canvas, no pyplot state), or a one-line error."""
-    try:
-        import matplotlib
-        from matplotlib.figure import Figure
-    except ImportError:
-        raise OptionalDependencyError(
-            "undertone map needs matplotlib: pip install 'undertone-engine[plot]'") from None
-    matplotlib.rcParams.update({"font.size": 9, "axes.titlesize": 10})
-    return Figure
+    return _shared_require("map")
 
 
 def write_outputs(result: M.MapResult, out: Path, csv_path: Path | None, figure_cls) -> None:

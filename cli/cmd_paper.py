@@ -32,6 +32,7 @@ from engine.adapters.audiofile import atomic_path
 from engine.errors import AudioFileError, OptionalDependencyError
 
 from .progress import ProgressBar
+from cli.plotting import require_matplotlib
 
 FIG4B = "fig4b_spectra.png"
 FIG4C = "fig4c_bow_node.png"
@@ -104,15 +105,7 @@ def run(args) -> int:
 # --- Setup ------------------------------------------------------------------
 
 def _require_matplotlib():
-    """matplotlib's Figure class (Agg canvas, no pyplot state), or a one-line error."""
-    try:
-        import matplotlib
-        from matplotlib.figure import Figure
-    except ImportError:
-        raise OptionalDependencyError(
-            "undertone paper needs matplotlib: pip install 'undertone-engine[plot]'") from None
-    matplotlib.rcParams.update({"font.size": 9, "axes.titlesize": 10})
-    return Figure
+    return require_matplotlib("paper")
 
 
 def _out_dir(path: str) -> Path:
