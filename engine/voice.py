@@ -104,9 +104,9 @@ class BowedString:
         ``probe_stick`` (first ``n`` entries).
         """
         K.process_block(n, self.phys, self.coef, self.q, self.ist, self.fst, self.ctl,
-                        self.alpha, self.targets, 1, self.body, self.body_state,
+                        self.alpha, self.targets, 0, 1, self.body, self.body_state,
                         1.0 / BODY_FULL_SCALE_N, 1.0 / BRIDGE_FULL_SCALE_N,
-                        self.out_body, self.out_bridge, False, self.probe_v, self.probe_stick,
+                        self.out_body, self.out_bridge, 0, False, self.probe_v, self.probe_stick,
                         self.snapshot_every, self.snap, self.snap_len)
 
     # --- inspection ------------------------------------------------------------

@@ -335,10 +335,9 @@ def run_voices(start, n, phys, coef, q, ist, fst, ctl, tgt, alpha, body, body_st
         if vinfo[v, V_STATE] == IDLE:
             continue
         peak = S.process_block(
-            n, phys[v], coef[v], q[v], ist[v], fst[v], ctl[v], alpha, tgt[v:v + 1], 0,
+            n, phys[v], coef[v], q[v], ist[v], fst[v], ctl[v], alpha, tgt, v, 0,
             body[v], body_state[v], body_scale, bridge_scale,
-            mix_body[start:start + n], mix_bridge[start:start + n], True,
-            probe_v[v, start:start + n], probe_stick[v, start:start + n], 0, snap, snap_len)
+            mix_body, mix_bridge, start, True, probe_v[v], probe_stick[v], 0, snap, snap_len)
         vflt[v, VF_PEAK] = max(vflt[v, VF_PEAK], peak)
 
 

@@ -246,18 +246,20 @@ def clear_state(q, body_state, ist):
 
 
 @njit(**KERNEL)
-def process_block(n, phys, coef, q, ist, fst, ctl, alpha, targets, t_stride,
+def process_block(n, phys, coef, q, ist, fst, ctl, alpha, targets, t_base, t_stride,
                   body, body_state, body_scale, bridge_scale,
-                  out_body, out_bridge, accumulate, probe_v, probe_stick,
+                  out_body, out_bridge, out_start, accumulate, probe_v, probe_stick,
                   snap_every, snap, snap_len):
     """Advance one string ``n`` samples; returns the peak |output| (full scale).
 
-    targets[i * t_stride, c]: the value control c moves toward at sample i
-    (t_stride 0: one row for the whole call, as the engine does between
-    events; 1: a row per sample, as gestures do). Writes (or, with
+    targets[t_base + i * t_stride, c]: the value control c moves toward at
+    sample i (t_stride 0: one row for the whole call, as the engine does
+    between events; 1: a row per sample, as gestures do). Writes (or, with
     ``accumulate``, adds to) ``out_body`` and ``out_bridge`` (full-scale
     floats), and writes ``probe_v`` (bow-point string velocity, m/s) and
-    ``probe_stick`` (1 stick, 0 slip or bow off) for samples 0..n-1.
+    ``probe_stick`` (1 stick, 0 slip or bow off), at indices
+    out_start..out_start+n-1. Whole arrays and offsets rather than slices, so
+    that the engine and a single string call one compiled signature.
     Every ``snap_every`` samples (0: never) the modal state is copied into the
     next row of ``snap``, with the vibrating length and bow distance (m) in
     ``snap_len[row, 0:2]``.
@@ -272,7 +274,7 @@ def process_block(n, phys, coef, q, ist, fst, ctl, alpha, targets, t_stride,
     nbody = body.shape[0]
     peak = 0.0
     for i in range(n):
-        row = i * t_stride
+        row = t_base + i * t_stride
         for c in range(N_CTL):
             ctl[c] += alpha[c] * (targets[row, c] - ctl[c])
         if ist[I_COUNTER] % CONTROL_TICK == 0 or ist[I_DIRTY] == 1:
@@ -319,15 +321,16 @@ def process_block(n, phys, coef, q, ist, fst, ctl, alpha, targets, t_stride,
         fst[F_GAIN] = gain
         ob = soft_limit(gain * bridge_scale * bridge)
         oy = soft_limit(gain * body_scale * yb)
+        o = out_start + i
         if accumulate:
-            out_bridge[i] += ob
-            out_body[i] += oy
+            out_bridge[o] += ob
+            out_body[o] += oy
         else:
-            out_bridge[i] = ob
-            out_body[i] = oy
+            out_bridge[o] = ob
+            out_body[o] = oy
         peak = max(peak, abs(ob), abs(oy))
-        probe_v[i] = vfree + fst[F_Y] * f_str
-        probe_stick[i] = sticking
+        probe_v[o] = vfree + fst[F_Y] * f_str
+        probe_stick[o] = sticking
         if snap_every > 0 and ist[I_COUNTER] % snap_every == 0 and ist[I_SNAP] < snap.shape[0]:
             srow = ist[I_SNAP]
             now = q[ist[I_PARITY]]
