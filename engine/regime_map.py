@@ -653,15 +653,7 @@ def _run_dask(preset: Preset, todo: dict, client, finish) -> str:
             finish(key, result, seconds)
     except BaseException:
         client.cancel([f for f in futures if not f.done()])
-        for future in futures:
-            if future.status == "finished":
-                key, result, seconds = future.result()
-                if key not in stored:
-                    stored.add(key)
-                    try:
-                        finish(key, result, seconds)
-                    except BaseException:  # noqa: BLE001 - the first interruption wins
-                        break
+        _keep_finished(futures, stored, finish)
         raise
     workers = len(client.scheduler_info().get("workers", {}))
     return f"dask ({workers} workers)"
