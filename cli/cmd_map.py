@@ -33,7 +33,7 @@ from engine import presets
 from engine import regime_map as M
 from engine.adapters import audiofile
 from engine.adapters.map_cache import CellCache, default_cache_dir
-from engine.errors import AudioFileError, OptionalDependencyError, ParameterError
+from engine.errors import AudioFileError, ParameterError
 
 from .progress import ProgressBar
 from cli.plotting import require_matplotlib as _shared_require

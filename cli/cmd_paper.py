@@ -29,7 +29,7 @@ from engine import analysis as A
 from engine import paper as PP
 from engine import render as R
 from engine.adapters.audiofile import atomic_path
-from engine.errors import AudioFileError, OptionalDependencyError
+from engine.errors import AudioFileError
 
 from .progress import ProgressBar
 from cli.plotting import require_matplotlib

@@ -50,7 +50,7 @@ def dump_instrument(inst: Instrument, params: dict | None = None, *, name: str |
     out += _table("params", {k: float(values[k]) for k in P.BY_KEY if k in values})
     f = first.friction
     out += _table("friction", {"law": f.law, "mu_s": f.mu_s, "mu_d": f.mu_d, "v0_mps": f.v0_mps})
-    out += [f"[body]", f"direct = {_value(first.body.direct)}", "modes = ["]
+    out += ["[body]", f"direct = {_value(first.body.direct)}", "modes = ["]
     for m in first.body.modes:
         out.append(f"  {{ freq_hz = {_value(m.freq_hz)}, q = {_value(m.q)}, "
                    f"gain = {_value(m.gain)} }},")

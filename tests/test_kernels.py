@@ -71,7 +71,7 @@ def test_friction_force_satisfies_the_law(law, dv, admittance, force, mu_s, dmu,
 def reference_render(voice, rows):
     """Plain numpy transcription of process_block (no body, no limiter)."""
     pre = voice.preset
-    s, fr = pre.string, pre.friction
+    fr = pre.friction
     fs = voice.sample_rate_hz
     k = 1.0 / fs
     a, b, phi = voice.coef[K.C_A].copy(), voice.coef[K.C_B].copy(), voice.coef[K.C_PHI].copy()

@@ -359,6 +359,18 @@ def _link(tstate, ch, key, note_id):
 
 
 @njit(**MIDI_KERNEL)
+def _push_to_notes(events, n, tstate, offset, kind, ch, ident, value):
+    """One event per sounding note on channel ch, in note-on order."""
+    key = tstate[T_NOTE_HEAD + ch]
+    while key >= 0:
+        cell = ch * N_KEYS + key
+        n = _push(events, n, tstate, offset, kind, ch, key, tstate[T_NOTE_ID + cell],
+                  ident, value)
+        key = tstate[T_NOTE_NEXT + cell]
+    return n
+
+
+@njit(**MIDI_KERNEL)
 def _clear_channel_notes(tstate, ch):
     key = tstate[T_NOTE_HEAD + ch]
     while key >= 0:
@@ -422,13 +434,7 @@ def _send_bend(tstate, tfloat, events, n, ch, offset):
     if _is_member(tstate, ch):
         semis = min(max(semis, TUNING_MIN), TUNING_MAX)
         _member_store(tstate, tfloat, ch, EXPR_TUNING, semis)
-        key = tstate[T_NOTE_HEAD + ch]
-        while key >= 0:
-            cell = ch * N_KEYS + key
-            n = _push(events, n, tstate, offset, EXPRESSION, ch, key,
-                      tstate[T_NOTE_ID + cell], EXPR_TUNING, semis)
-            key = tstate[T_NOTE_NEXT + cell]
-        return n
+        return _push_to_notes(events, n, tstate, offset, EXPRESSION, ch, EXPR_TUNING, semis)
     semis = min(max(semis, PITCH_BEND_PARAM_MIN), PITCH_BEND_PARAM_MAX)
     channel = NONE if _is_master(tstate, ch) else ch
     return _push(events, n, tstate, offset, PARAM, channel, NONE, NONE, P_PITCH_BEND, semis)
@@ -507,13 +513,7 @@ def _emit(tstate, tfloat, maps, events, n, row, x01, ch, key, offset):
     if _is_member(tstate, ch):                       # MPE member: per note, remembered
         code = ident if kind == EXPRESSION else N_EXPRESSIONS + ident
         _member_store(tstate, tfloat, ch, code, v)
-        k = tstate[T_NOTE_HEAD + ch]
-        while k >= 0:
-            cell = ch * N_KEYS + k
-            n = _push(events, n, tstate, offset, kind, ch, k, tstate[T_NOTE_ID + cell],
-                      ident, v)
-            k = tstate[T_NOTE_NEXT + cell]
-        return n
+        return _push_to_notes(events, n, tstate, offset, kind, ch, ident, v)
     if kind == EXPRESSION:                           # each note in scope
         first = ch
         last = ch
@@ -521,12 +521,7 @@ def _emit(tstate, tfloat, maps, events, n, row, x01, ch, key, offset):
             first = 0
             last = N_CHANNELS - 1
         for c in range(first, last + 1):
-            k = tstate[T_NOTE_HEAD + c]
-            while k >= 0:
-                cell = c * N_KEYS + k
-                n = _push(events, n, tstate, offset, EXPRESSION, c, k,
-                          tstate[T_NOTE_ID + cell], ident, v)
-                k = tstate[T_NOTE_NEXT + cell]
+            n = _push_to_notes(events, n, tstate, offset, EXPRESSION, c, ident, v)
         return n
     channel = NONE if _is_master(tstate, ch) else ch
     return _push(events, n, tstate, offset, PARAM, channel, NONE, NONE, ident, v)

@@ -35,7 +35,6 @@ Sound Synthesis (2009) ch. 7; Schelleng, JASA 53 (1973); Kawano et al. (the seed
 
 import math
 
-import numpy as np
 from numba import njit
 
 from ._flags import KERNEL
@@ -264,7 +263,6 @@ def process_block(n, phys, coef, q, ist, fst, ctl, alpha, targets, t_base, t_str
     next row of ``snap``, with the vibrating length and bow distance (m) in
     ``snap_len[row, 0:2]``.
     """
-    k = 1.0 / phys[P_FS]
     inv2k = 0.5 * phys[P_FS]
     mu_s = phys[P_MUS]
     mu_d = phys[P_MUD]
