@@ -59,10 +59,15 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 WINDOW_S = 20.0
 VOICES = 8
 CHORD = (55, 59, 62, 67, 71, 74, 79, 83)          # 8 note-ons, one per voice
-# A C client shows 4-19 xruns / 20 s on this 2-vCPU VM (shared/REALTIME.md): ours may
-# show no more than the C client beside it, or this floor, plus a margin.
+# A C client shows 4-19 xruns / 20 s on this 2-vCPU VM (shared/REALTIME.md), and 40
+# on a noisier CI run: ours may show no more than the C client beside it (or this
+# floor) plus a margin. The two counts are independent draws of the same scheduling
+# noise (roughly Poisson), so the margin grows with it: 3 sigma of the difference of
+# two counts of that size, at least XRUN_MARGIN. A callback that waits on the GIL
+# shows thousands (shared/REALTIME.md), far outside it.
 XRUN_FLOOR = 20
 XRUN_MARGIN = 10
+XRUN_SIGMAS = 3.0
 CALLBACK_TOLERANCE = 0.01
 
 # End to end: notes whose bowed pitch the engine plays within a few cents (the G
@@ -313,6 +318,10 @@ def _stream_window(stream, server, *, busy: bool) -> dict:
     return res
 
 
+def xrun_margin(c_client_xruns: int) -> float:
+    return max(XRUN_MARGIN, XRUN_SIGMAS * (2.0 * c_client_xruns) ** 0.5)
+
+
 def _check_window(res):
     assert res["sounding"] == VOICES
     assert abs(res["callbacks"] - res["expected"]) <= CALLBACK_TOLERANCE * res["expected"]
@@ -321,8 +330,9 @@ def _check_window(res):
         ours, theirs = res["ours"], res["c_client"]
     else:                 # server log not readable: JACK's notifications are graph-wide
         ours, theirs = res["xrun_notifications"], 0
-    assert ours <= max(theirs, XRUN_FLOOR) + XRUN_MARGIN, res
-    assert res["missed_periods"] <= max(theirs, XRUN_FLOOR) + XRUN_MARGIN, res
+    allowed = max(theirs, XRUN_FLOOR) + xrun_margin(theirs)
+    assert ours <= allowed, (allowed, res)
+    assert res["missed_periods"] <= allowed, (allowed, res)
     assert res["p99"] < 0.5 * PERIOD / SAMPLE_RATE * 1e6, res     # half the period
 
 
