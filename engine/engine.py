@@ -25,6 +25,7 @@ from .errors import ParameterError
 from .events import EV_FIELDS, EventBuffer
 from .instrument import Instrument
 from .kernels import engine_block as EB
+from .kernels import string_lanes as SL
 from .kernels import string_modal as K
 from .voice import BODY_FULL_SCALE_N, BRIDGE_FULL_SCALE_N, build_phys, smoothing_coefficients
 
@@ -66,7 +67,10 @@ class Engine:
         nb = max(d.shape[0] for d in designs)
         self.phys = np.stack([build_phys(p, fs) for p in strings])
         self.coef = np.zeros((nv, K.N_COEF, mmax))
-        self.q = np.zeros((nv, 2, mmax))
+        nc = SL.chunk_count(nv)
+        self.lanes = SL.aligned_zeros((nc, SL.padded_modes(mmax) * SL.MODE_STRIDE))
+        self.lane_i = np.zeros((nc, SL.N_LANE_I), dtype=np.int64)
+        self.lane_f = SL.aligned_zeros((nc, SL.N_LANE_F))
         self.ist = np.zeros((nv, K.N_IST), dtype=np.int64)
         self.fst = np.zeros((nv, K.N_FST))
         self.ctl = np.zeros((nv, K.N_CTL))
@@ -98,8 +102,6 @@ class Engine:
         self.mix_bridge = np.zeros(max_block)
         self.probe_v = np.zeros((nv, max_block))
         self.probe_stick = np.zeros((nv, max_block), dtype=np.uint8)
-        self.snap = np.zeros((1, mmax))
-        self.snap_len = np.zeros((1, 2))
         self.order = np.zeros(max_events, dtype=np.int64)
         self.no_events = np.zeros((1, EV_FIELDS))
         self.sample_rate_hz = fs
@@ -118,6 +120,10 @@ class Engine:
             self.fst[v, K.F_GAIN] = self.fst[v, K.F_GAIN_TGT] = 1.0
             K.update_modes(self.phys[v], self.coef[v], self.ist[v], self.fst[v],
                            self.ctl[v, P.PITCH], self.ctl[v, P.BOW_BETA])
+            SL.load_coefficients(v // SL.LANES, v % SL.LANES, self.coef.shape[2], self.coef[v],
+                                 self.lanes)
+        for c in range(self.lane_i.shape[0]):
+            SL.update_groups(c, self.lanes, self.lane_i, self.ist, self.ctl.shape[0])
 
     def _warm(self) -> None:
         out = np.zeros((1, self.channels), dtype=np.float32)
@@ -135,7 +141,8 @@ class Engine:
         pitch bend) are forgotten; the global parameter values stay.
         """
         for v in range(self.ctl.shape[0]):
-            EB.silence_voice(v, self.vinfo, self.q, self.body_state, self.ist, self.ctl)
+            EB.silence_voice(v, self.vinfo, self.lanes, self.lane_f, self.body_state, self.ist,
+                             self.ctl)
             self.ist[v, K.I_COUNTER] = 0
         self.vparam[:] = np.nan
         self.chparam[:] = np.nan
@@ -161,13 +168,12 @@ class Engine:
             rows, n = events, events.shape[0]
         if n > self.order.shape[0]:
             raise ParameterError(f"{n} events in one block; at most {self.order.shape[0]}")
-        EB.engine_process(frames, out, rows, n, self.order, self.phys, self.coef, self.q,
-                          self.ist, self.fst, self.ctl, self.tgt, self.alpha, self.body,
+        EB.engine_process(frames, out, rows, n, self.order, self.phys, self.coef, self.lanes,
+                          self.lane_i, self.lane_f, self.ist, self.fst, self.ctl, self.tgt, self.alpha, self.body,
                           self.body_state, 1.0 / BODY_FULL_SCALE_N, 1.0 / BRIDGE_FULL_SCALE_N,
                           self.vinfo, self.vflt, self.vparam, self.chparam, self.gparam,
                           self.eng, self.efl, self.pmin, self.pmax, self.mix_body,
-                          self.mix_bridge, self.probe_v, self.probe_stick, self.snap,
-                          self.snap_len)
+                          self.mix_bridge, self.probe_v, self.probe_stick)
 
     # --- parameters ---------------------------------------------------------------
     def set_param(self, key, value) -> None:

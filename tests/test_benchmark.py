@@ -3,6 +3,7 @@
 import numpy as np
 
 from engine import benchmark as B
+from engine.kernels import string_lanes as SL
 
 
 def test_polyphony_search_returns_a_count_measured_under_the_bound():
@@ -20,10 +21,12 @@ def test_polyphony_search_returns_a_count_measured_under_the_bound():
 
 
 def test_block_times_scale_with_the_voice_count():
-    one = B.block_times(1, 256, seconds=0.2)
-    eight = B.block_times(8, 256, seconds=0.2)
-    assert one["sounding"] == 1 and eight["sounding"] == 8
-    assert eight["p50_us"] > 3 * one["p50_us"]
+    # The engine advances strings LANES at a time, so the work grows per chunk of
+    # LANES voices: four chunks must cost well over twice one chunk.
+    one = B.block_times(SL.LANES, 256, seconds=0.2)
+    four = B.block_times(4 * SL.LANES, 256, seconds=0.2)
+    assert one["sounding"] == SL.LANES and four["sounding"] == 4 * SL.LANES
+    assert four["p50_us"] > 2.5 * one["p50_us"]
     assert one["period_us"] == np.float64(256 / 48000 * 1e6)
 
 

@@ -118,14 +118,15 @@ ARRAYS = (
     ("omidi_len", np.int64, 2), ("omidi", np.uint8, 2), ("oout", np.float32, 2),
     ("tstate", np.int64, 1), ("tfloat", np.float64, 1), ("maps", np.float64, 2),
     ("order", np.int64, 1), ("phys", np.float64, 2), ("coef", np.float64, 3),
-    ("q", np.float64, 3), ("ist", np.int64, 2), ("fst", np.float64, 2),
+    ("lanes", np.float64, 2), ("lane_i", np.int64, 2), ("lane_f", np.float64, 2),
+    ("ist", np.int64, 2), ("fst", np.float64, 2),
     ("ctl", np.float64, 2), ("tgt", np.float64, 2), ("alpha", np.float64, 1),
     ("body", np.float64, 3), ("body_state", np.float64, 3), ("vinfo", np.int64, 2),
     ("vflt", np.float64, 2), ("vparam", np.float64, 2), ("chparam", np.float64, 2),
     ("gparam", np.float64, 1), ("eng", np.int64, 1), ("efl", np.float64, 1),
     ("pmin", np.float64, 1), ("pmax", np.float64, 1), ("mix_body", np.float64, 1),
     ("mix_bridge", np.float64, 1), ("probe_v", np.float64, 2),
-    ("probe_stick", np.uint8, 2), ("snap", np.float64, 2), ("snap_len", np.float64, 2),
+    ("probe_stick", np.uint8, 2),
 )
 _SLOT = {name: T_ARRAYS + DESC * i for i, (name, _, _) in enumerate(ARRAYS)}
 TABLE_SIZE = T_ARRAYS + DESC * len(ARRAYS)
@@ -150,7 +151,9 @@ S_MAPS = _SLOT["maps"]
 S_ORDER = _SLOT["order"]
 S_PHYS = _SLOT["phys"]
 S_COEF = _SLOT["coef"]
-S_Q = _SLOT["q"]
+S_LANES = _SLOT["lanes"]
+S_LANE_I = _SLOT["lane_i"]
+S_LANE_F = _SLOT["lane_f"]
 S_IST = _SLOT["ist"]
 S_FST = _SLOT["fst"]
 S_CTL = _SLOT["ctl"]
@@ -171,8 +174,6 @@ S_MIX_BODY = _SLOT["mix_body"]
 S_MIX_BRIDGE = _SLOT["mix_bridge"]
 S_PROBE_V = _SLOT["probe_v"]
 S_PROBE_STICK = _SLOT["probe_stick"]
-S_SNAP = _SLOT["snap"]
-S_SNAP_LEN = _SLOT["snap_len"]
 
 FC_BODY_SCALE = 0
 FC_BRIDGE_SCALE = 1
@@ -251,14 +252,14 @@ def _run_engine(tab, frames, out, events, n_events):
     fconst = _f64_1(tab, S_FCONST)
     EB.engine_process(
         frames, out, events, n_events, _i64_1(tab, S_ORDER), _f64_2(tab, S_PHYS),
-        _f64_3(tab, S_COEF), _f64_3(tab, S_Q), _i64_2(tab, S_IST), _f64_2(tab, S_FST),
+        _f64_3(tab, S_COEF), _f64_2(tab, S_LANES), _i64_2(tab, S_LANE_I),
+        _f64_2(tab, S_LANE_F), _i64_2(tab, S_IST), _f64_2(tab, S_FST),
         _f64_2(tab, S_CTL), _f64_2(tab, S_TGT), _f64_1(tab, S_ALPHA), _f64_3(tab, S_BODY),
         _f64_3(tab, S_BODY_STATE), fconst[FC_BODY_SCALE], fconst[FC_BRIDGE_SCALE],
         _i64_2(tab, S_VINFO), _f64_2(tab, S_VFLT), _f64_2(tab, S_VPARAM),
         _f64_2(tab, S_CHPARAM), _f64_1(tab, S_GPARAM), _i64_1(tab, S_ENG), _f64_1(tab, S_EFL),
         _f64_1(tab, S_PMIN), _f64_1(tab, S_PMAX), _f64_1(tab, S_MIX_BODY),
-        _f64_1(tab, S_MIX_BRIDGE), _f64_2(tab, S_PROBE_V), _u8_2(tab, S_PROBE_STICK),
-        _f64_2(tab, S_SNAP), _f64_2(tab, S_SNAP_LEN))
+        _f64_1(tab, S_MIX_BRIDGE), _f64_2(tab, S_PROBE_V), _u8_2(tab, S_PROBE_STICK))
 
 
 @njit(**CALLBACK)

@@ -6,7 +6,7 @@ makes exactly one call per block. It splits the block at event offsets, applies
 each event at its sample (note on/off with string or voice assignment,
 parameter changes at global / channel / note scope, note expressions, all
 notes/sound off), and advances every sounding string with
-``string_modal.process_block``.
+``string_lanes.process_chunk`` (eight strings per call, in SIMD lanes).
 
 All arrays are owned by ``engine.engine.Engine``; nothing here allocates.
 """
@@ -17,6 +17,7 @@ import numpy as np
 from numba import njit
 
 from ._flags import KERNEL
+from . import string_lanes as SL
 from . import string_modal as S
 
 # --- event columns and kinds (same numbers as engine.events) ---------------------
@@ -218,7 +219,7 @@ def allocate_string(key, now, vinfo, vflt, efl, nstrings):
 
 
 @njit(**KERNEL)
-def start_note(v, ev, now, vinfo, vflt, vparam, eng, q, body_state, ist, fst, ctl):
+def start_note(v, ev, now, vinfo, vflt, vparam, eng):
     was = vinfo[v, V_STATE]
     eng[E_SERIAL] += 1
     vinfo[v, V_STATE] = HELD
@@ -236,16 +237,16 @@ def start_note(v, ev, now, vinfo, vflt, vparam, eng, q, body_state, ist, fst, ct
 
 
 @njit(**KERNEL)
-def silence_voice(v, vinfo, q, body_state, ist, ctl):
+def silence_voice(v, vinfo, lanes, lane_f, body_state, ist, ctl):
     vinfo[v, V_STATE] = IDLE
-    S.clear_state(q[v], body_state[v], ist[v])
+    SL.clear_lane(v, lanes, lane_f, body_state, ist)
     ctl[v, P_CONTACT] = 0.0
     ist[v, S.I_DIRTY] = 1
 
 
 @njit(**KERNEL)
 def apply_event(ev, now, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax,
-                q, body_state, ist, fst, ctl):
+                lanes, lane_f, body_state, ist, ctl):
     kind = int(ev[EV_KIND])
     nv = eng[E_VOICES]
     if kind == NOTE_ON:
@@ -255,7 +256,7 @@ def apply_event(ev, now, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pm
             v = allocate_string(ev[EV_KEY], now, vinfo, vflt, efl, nv)
         if v < 0:
             return
-        was = start_note(v, ev, now, vinfo, vflt, vparam, eng, q, body_state, ist, fst, ctl)
+        was = start_note(v, ev, now, vinfo, vflt, vparam, eng)
         compose(v, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax)
         if was == IDLE:
             # A fresh stroke: the finger and bow are placed, not slid there.
@@ -307,7 +308,7 @@ def apply_event(ev, now, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pm
             if vinfo[v, V_STATE] == IDLE or (ch >= 0 and vinfo[v, V_CHANNEL] != ch):
                 continue
             if kind == ALL_SOUND_OFF:
-                silence_voice(v, vinfo, q, body_state, ist, ctl)
+                silence_voice(v, vinfo, lanes, lane_f, body_state, ist, ctl)
             elif vinfo[v, V_STATE] == HELD:
                 vinfo[v, V_STATE] = RELEASED
             compose(v, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax)
@@ -326,26 +327,30 @@ def sort_events(events, n, order):
 
 
 @njit(**KERNEL)
-def run_voices(start, n, phys, coef, q, ist, fst, ctl, tgt, alpha, body, body_state,
-               body_scale, bridge_scale, vinfo, vflt, eng, mix_body, mix_bridge,
-               probe_v, probe_stick, snap, snap_len):
+def run_voices(start, n, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl, tgt, alpha, body,
+               body_state, body_scale, bridge_scale, vinfo, vflt, eng, mix_body, mix_bridge,
+               probe_v, probe_stick):
     if n <= 0:
         return
-    for v in range(eng[E_VOICES]):
-        if vinfo[v, V_STATE] == IDLE:
-            continue
-        peak = S.process_block(
-            n, phys[v], coef[v], q[v], ist[v], fst[v], ctl[v], alpha, tgt, v, 0,
-            body[v], body_state[v], body_scale, bridge_scale,
-            mix_body, mix_bridge, start, True, probe_v[v], probe_stick[v], 0, snap, snap_len)
-        vflt[v, VF_PEAK] = max(vflt[v, VF_PEAK], peak)
+    nv = eng[E_VOICES]
+    for c in range(lane_i.shape[0]):
+        sounding = 0
+        for lane in range(SL.LANES):
+            v = c * SL.LANES + lane
+            on = 1 if v < nv and vinfo[v, V_STATE] != IDLE else 0
+            lane_i[c, SL.LI_ON + lane] = on
+            sounding += on
+        if sounding > 0:
+            SL.process_chunk(n, start, c, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl,
+                             alpha, tgt, body, body_state, body_scale, bridge_scale, mix_body,
+                             mix_bridge, probe_v, probe_stick, vflt, VF_PEAK, nv)
 
 
 @njit(**KERNEL)
-def engine_process(frames, out, events, n_events, order, phys, coef, q, ist, fst, ctl, tgt,
-                   alpha, body, body_state, body_scale, bridge_scale, vinfo, vflt, vparam,
-                   chparam, gparam, eng, efl, pmin, pmax, mix_body, mix_bridge, probe_v,
-                   probe_stick, snap, snap_len):
+def engine_process(frames, out, events, n_events, order, phys, coef, lanes, lane_i, lane_f,
+                   ist, fst, ctl, tgt, alpha, body, body_state, body_scale, bridge_scale, vinfo,
+                   vflt, vparam, chparam, gparam, eng, efl, pmin, pmax, mix_body, mix_bridge,
+                   probe_v, probe_stick):
     """Fill ``out[:frames, :]`` (float32) applying ``events[:n_events]`` at their offsets."""
     mix_body[:frames] = 0.0
     mix_bridge[:frames] = 0.0
@@ -361,15 +366,15 @@ def engine_process(frames, out, events, n_events, order, phys, coef, q, ist, fst
         if off > frames - 1:
             off = frames - 1 if frames > 0 else 0
         if off > pos:
-            run_voices(pos, off - pos, phys, coef, q, ist, fst, ctl, tgt, alpha, body,
-                       body_state, body_scale, bridge_scale, vinfo, vflt, eng, mix_body,
-                       mix_bridge, probe_v, probe_stick, snap, snap_len)
+            run_voices(pos, off - pos, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl, tgt,
+                       alpha, body, body_state, body_scale, bridge_scale, vinfo, vflt, eng,
+                       mix_body, mix_bridge, probe_v, probe_stick)
             pos = off
         apply_event(ev, eng[E_SAMPLE] + off, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl,
-                    pmin, pmax, q, body_state, ist, fst, ctl)
-    run_voices(pos, frames - pos, phys, coef, q, ist, fst, ctl, tgt, alpha, body, body_state,
-               body_scale, bridge_scale, vinfo, vflt, eng, mix_body, mix_bridge, probe_v,
-               probe_stick, snap, snap_len)
+                    pmin, pmax, lanes, lane_f, body_state, ist, ctl)
+    run_voices(pos, frames - pos, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl, tgt, alpha,
+               body, body_state, body_scale, bridge_scale, vinfo, vflt, eng, mix_body,
+               mix_bridge, probe_v, probe_stick)
     mix = mix_bridge if eng[E_OUTPUT] == 1 else mix_body
     for i in range(frames):
         y = S.soft_limit(mix[i])
@@ -379,5 +384,5 @@ def engine_process(frames, out, events, n_events, order, phys, coef, q, ist, fst
     for v in range(eng[E_VOICES]):
         if (vinfo[v, V_STATE] == RELEASED and ctl[v, P_CONTACT] < 1e-3
                 and vflt[v, VF_PEAK] < efl[F_IDLE_LEVEL]):
-            silence_voice(v, vinfo, q, body_state, ist, ctl)
+            silence_voice(v, vinfo, lanes, lane_f, body_state, ist, ctl)
     eng[E_SAMPLE] += frames

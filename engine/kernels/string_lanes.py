@@ -1,0 +1,223 @@
+"""Bowed strings eight at a time: the engine's block kernel (strings in SIMD lanes).
+
+The physics is ``string_modal``'s, step for step: the same modal recursion,
+the same implicit friction solve, bridge force, body bank, gain and limiter,
+and the same per-string control tick (``update_modes`` writes each string's
+coefficients, copied here into its lane). What differs is the order of work:
+
+* the strings of a chunk advance together, one sample at a time, so the
+  modal pass (``lanes_simd.modal_pass``) runs 8-wide over strings and the
+  eight friction solves of a sample are independent (the CPU overlaps them,
+  where one string alone waits on its own solve every sample);
+* the friction kick of sample n is added inside the modal pass of sample n+1
+  (one pass over the modes instead of two). The state stored between samples
+  is therefore the displacement before that kick; the kick is pending in
+  ``lane_f[c, KICK + l]`` and is applied with the old coefficients before a
+  control tick changes them, so the result equals ``string_modal``'s.
+
+Arrays (all owned by ``engine.engine.Engine``): ``lanes[c]`` the chunk's modal
+data (layout in ``lanes_simd``), ``lane_i[c]`` its parity, mode groups and
+which lanes sound, ``lane_f[c]`` the pending kicks and the pass's sums. Voice
+``v`` is lane ``v % LANES`` of chunk ``v // LANES``; per-voice arrays (phys,
+coef, ist, fst, ctl, body) are indexed by ``v`` as in ``string_modal``.
+"""
+
+import math
+
+import numpy as np
+from numba import njit
+
+from ._flags import KERNEL
+from . import string_modal as S
+from .lanes_simd import (GROUP, LANES, MODE_STRIDE, R_A, R_B, R_PHI, R_STATE0, R_W,
+                         modal_pass)
+
+# --- lane_i: per-chunk integers ----------------------------------------------------
+LI_PARITY = 0          # which state row holds the current displacement
+LI_GROUPS = 1          # mode groups the pass runs (GROUP modes each)
+LI_ON = 2              # LI_ON + l: 1 while lane l sounds
+N_LANE_I = LI_ON + LANES
+
+# --- lane_f: per-chunk floats -------------------------------------------------------
+LF_KICK = 0            # LF_KICK + l: pending force-gain x friction force
+LF_VF = LANES          # the pass's sums: sum phi (q+ - q-), then sum w q+
+LF_BR = 2 * LANES
+N_LANE_F = 3 * LANES
+
+
+def chunk_count(voices: int) -> int:
+    return (voices + LANES - 1) // LANES
+
+
+def aligned_zeros(shape, align_bytes: int = 64):
+    """float64 zeros whose first element sits on a cache-line boundary.
+
+    A 64-byte vector load from an address that is not 64-byte aligned spans two
+    cache lines: the modal pass ran 1.6x slower on numpy's default alignment.
+    """
+    count = int(np.prod(shape))
+    buf = np.zeros(count + align_bytes // 8)
+    skip = (-buf.ctypes.data % align_bytes) // 8
+    return buf[skip:skip + count].reshape(shape)
+
+
+def padded_modes(modes: int) -> int:
+    return max(GROUP, (modes + GROUP - 1) // GROUP * GROUP)
+
+
+@njit(**KERNEL)
+def _at(j, row, lane):
+    return j * MODE_STRIDE + row * LANES + lane
+
+
+@njit(**KERNEL)
+def load_coefficients(c, lane, upto, coef_v, lanes):
+    """Copy one string's recursion coefficients (modes < upto) into its lane."""
+    for j in range(upto):
+        lanes[c, _at(j, R_A, lane)] = coef_v[S.C_A, j]
+        lanes[c, _at(j, R_B, lane)] = coef_v[S.C_B, j]
+        lanes[c, _at(j, R_PHI, lane)] = coef_v[S.C_PHI, j]
+        lanes[c, _at(j, R_W, lane)] = coef_v[S.C_W, j]
+
+
+@njit(**KERNEL)
+def update_groups(c, lanes, lane_i, ist, nvoices):
+    """Mode groups the chunk's pass must run: enough for its widest string."""
+    widest = 0
+    for lane in range(LANES):
+        v = c * LANES + lane
+        if v < nvoices:
+            widest = max(widest, ist[v, S.I_MACT])
+    groups = (widest + GROUP - 1) // GROUP
+    lane_i[c, LI_GROUPS] = min(groups, lanes.shape[1] // (GROUP * MODE_STRIDE))
+
+
+@njit(**KERNEL)
+def clear_lane(v, lanes, lane_f, body_state, ist):
+    """Silence one string: its modal state, pending kick and body ring-down."""
+    c = v // LANES
+    lane = v % LANES
+    for j in range(lanes.shape[1] // MODE_STRIDE):
+        lanes[c, _at(j, R_STATE0, lane)] = 0.0
+        lanes[c, _at(j, R_STATE0 + 1, lane)] = 0.0
+    lane_f[c, LF_KICK + lane] = 0.0
+    body_state[v, :, :] = 0.0
+    ist[v, S.I_SLIPPING] = 0
+
+
+@njit(**KERNEL)
+def _flush_kick(c, lane, par, mact, lanes, lane_f):
+    g = lane_f[c, LF_KICK + lane]
+    if g != 0.0:
+        for j in range(mact):
+            lanes[c, _at(j, R_STATE0 + par, lane)] += g * lanes[c, _at(j, R_PHI, lane)]
+        lane_f[c, LF_KICK + lane] = 0.0
+
+
+@njit(**KERNEL)
+def _lane_tick(v, c, lane, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl, body_state,
+               nvoices):
+    """string_modal._control_tick for one lane: coefficients, gain target, denormals."""
+    pitch = ctl[v, S.K_PITCH]
+    beta = ctl[v, S.K_BETA]
+    par = lane_i[c, LI_PARITY]
+    if (ist[v, S.I_DIRTY] == 1 or abs(pitch - fst[v, S.F_PITCH]) > S.PITCH_EPS
+            or abs(beta - fst[v, S.F_BETA]) > S.BETA_EPS):
+        old_mact = ist[v, S.I_MACT]
+        # The pending kick belongs to the old mode shapes.
+        _flush_kick(c, lane, par, old_mact, lanes, lane_f)
+        S.update_modes(phys[v], coef[v], ist[v], fst[v], pitch, beta)
+        mact = ist[v, S.I_MACT]
+        load_coefficients(c, lane, max(mact, old_mact), coef[v], lanes)
+        for j in range(mact, old_mact):
+            lanes[c, _at(j, R_STATE0, lane)] = 0.0
+            lanes[c, _at(j, R_STATE0 + 1, lane)] = 0.0
+        ist[v, S.I_DIRTY] = 0
+        if mact != old_mact:
+            update_groups(c, lanes, lane_i, ist, nvoices)
+    fst[v, S.F_GAIN_TGT] = math.pow(10.0, ctl[v, S.K_GAIN_DB] / 20.0)
+    for j in range(ist[v, S.I_MACT]):
+        for r in range(2):
+            k = _at(j, R_STATE0 + r, lane)
+            if abs(lanes[c, k]) < S.DENORMAL_FLOOR:
+                lanes[c, k] = 0.0
+    for r in range(body_state.shape[1]):
+        for col in range(2):
+            if abs(body_state[v, r, col]) < S.DENORMAL_FLOOR:
+                body_state[v, r, col] = 0.0
+
+
+@njit(**KERNEL)
+def process_chunk(n, start, c, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl, alpha, tgt,
+                  body, body_state, body_scale, bridge_scale, mix_body, mix_bridge,
+                  probe_v, probe_stick, peak, peak_col, nvoices):
+    """Advance the sounding strings of chunk ``c`` by ``n`` samples.
+
+    Adds each string's body and bridge outputs (full scale, soft-limited per
+    string as in ``string_modal``) to ``mix_body`` / ``mix_bridge`` and writes
+    its probes at ``start .. start + n - 1``; ``peak[v, peak_col]`` rises to the
+    string's largest |output|. Controls move toward ``tgt[v]``.
+
+    The per-string work is written out here rather than called: passing an
+    array to a compiled call (or to a numba-inlined one) costs two atomic
+    reference-count updates per array, which was 3/4 of the time.
+    """
+    base = c * LANES
+    x_off = c * lanes.shape[1]
+    f_off = c * lane_f.shape[1]
+    nbody = body.shape[1]
+    for i in range(n):
+        o = start + i
+        for lane in range(LANES):
+            if lane_i[c, LI_ON + lane] == 0:
+                continue
+            v = base + lane
+            for k in range(S.N_CTL):
+                ctl[v, k] += alpha[k] * (tgt[v, k] - ctl[v, k])
+            if ist[v, S.I_COUNTER] % S.CONTROL_TICK == 0 or ist[v, S.I_DIRTY] == 1:
+                _lane_tick(v, c, lane, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl,
+                           body_state, nvoices)
+        par = lane_i[c, LI_PARITY]
+        modal_pass(lane_i[c, LI_GROUPS], lanes, x_off, par, lane_f, f_off + LF_KICK,
+                   f_off + LF_VF)
+        lane_i[c, LI_PARITY] = 1 - par
+        for lane in range(LANES):
+            if lane_i[c, LI_ON + lane] == 0:
+                continue
+            v = base + lane
+            # From here on string_modal.process_block's sample: bow, bridge, body, output.
+            vfree = lane_f[c, LF_VF + lane] * (0.5 * phys[v, S.P_FS])
+            force = ctl[v, S.K_FORCE] * min(max(ctl[v, S.K_CONTACT], 0.0), 1.0)
+            vbow = ctl[v, S.K_SPEED]
+            f_str, sticking, slipping = S.friction_force(
+                vfree - vbow, fst[v, S.F_Y], force, phys[v, S.P_MUS], phys[v, S.P_MUD],
+                phys[v, S.P_V0], int(phys[v, S.P_LAW]), ist[v, S.I_SLIPPING])
+            ist[v, S.I_SLIPPING] = slipping
+            g = fst[v, S.F_CGAIN] * f_str
+            lane_f[c, LF_KICK + lane] = g
+            bridge = lane_f[c, LF_BR + lane] + g * fst[v, S.F_SWPHI]
+            yb = phys[v, S.P_BODY_DIRECT] * bridge
+            for r in range(nbody):
+                y = body[v, r, S.B_B0] * bridge + body_state[v, r, 0]
+                body_state[v, r, 0] = (body[v, r, S.B_B1] * bridge - body[v, r, S.B_A1] * y
+                                       + body_state[v, r, 1])
+                body_state[v, r, 1] = body[v, r, S.B_B2] * bridge - body[v, r, S.B_A2] * y
+                yb += y
+            if not (abs(bridge) < S.STATE_LIMIT and abs(yb) < S.STATE_LIMIT):
+                # Never let a broken state reach the output (kernels clamp, never raise).
+                clear_lane(v, lanes, lane_f, body_state, ist)
+                ist[v, S.I_RESETS] += 1
+                bridge = 0.0
+                yb = 0.0
+                vfree = vbow
+                f_str = 0.0
+            gain = fst[v, S.F_GAIN] + S.GAIN_ALPHA * (fst[v, S.F_GAIN_TGT] - fst[v, S.F_GAIN])
+            fst[v, S.F_GAIN] = gain
+            ob = S.soft_limit(gain * bridge_scale * bridge)
+            oy = S.soft_limit(gain * body_scale * yb)
+            mix_bridge[o] += ob
+            mix_body[o] += oy
+            peak[v, peak_col] = max(peak[v, peak_col], abs(ob), abs(oy))
+            probe_v[v, o] = vfree + fst[v, S.F_Y] * f_str
+            probe_stick[v, o] = sticking
+            ist[v, S.I_COUNTER] += 1
