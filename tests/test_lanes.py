@@ -1,0 +1,114 @@
+"""The engine's strings-in-lanes kernel against the single-string kernel.
+
+``string_lanes`` (the engine, eight strings per chunk, the friction kick fused
+into the next sample's modal pass) must compute what ``string_modal`` (the
+offline render, one string) computes: the same bow-point velocity sample for
+sample, the same stick/slip sequence and the same output, through note starts,
+control ticks that change the coefficients (bow position, pitch bend) and
+voices in more than one chunk.
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from engine import presets
+from engine.engine import Engine
+from engine.events import EventBuffer
+from engine.kernels import engine_block as EB
+from engine.kernels import string_lanes as SL
+from engine.params import param
+from engine.voice import BowedString
+
+FS = 48000.0
+BLOCK = 64
+VOICES = SL.LANES + 3                        # two chunks, the second part full
+KEYS = (55, 62, 59, 67, 57, 64, 60, 71, 56, 66, 58)
+
+
+def _engine():
+    inst = dataclasses.replace(presets.load_instrument("violin-g"), mode="poly", voices=VOICES)
+    eng = Engine(inst)
+    eng.activate(FS, BLOCK, 1)
+    return eng
+
+
+def _block_events(b):
+    """Notes start in block 0; later, all bows move (beta) and the pitch bends."""
+    ev = EventBuffer()
+    if b == 0:
+        for key in KEYS:
+            ev.note_on(0, key, 0.7)
+    elif b == 60:
+        ev.param(0, param("bow_beta").id, 0.13)
+    elif b == 120:
+        ev.param(0, param("pitch_bend_semitones").id, 0.5)
+    return ev
+
+
+@pytest.fixture(scope="module")
+def paired_runs():
+    eng = _engine()
+    string = presets.load_instrument("violin-g").voice_strings()[0]
+    singles = []
+    out = np.zeros((BLOCK, 1), dtype=np.float32)
+    n_blocks = 240                                  # 0.32 s
+    vel = np.zeros((2, VOICES, n_blocks * BLOCK))
+    stick = np.zeros((2, VOICES, n_blocks * BLOCK), dtype=np.uint8)
+    mix = np.zeros((2, n_blocks * BLOCK))
+    for b in range(n_blocks):
+        eng.process(out, _block_events(b))
+        sl = slice(b * BLOCK, (b + 1) * BLOCK)
+        if b == 0:
+            for v in range(VOICES):
+                s = BowedString(string)
+                s.activate(FS, BLOCK)
+                start = eng.tgt[v].copy()
+                start[EB.P_CONTACT] = 0.0           # a note starts with the bow landing
+                s.set_controls(start)
+                singles.append(s)
+        total = np.zeros(BLOCK)
+        for v, s in enumerate(singles):
+            s.targets[:BLOCK] = eng.tgt[v]
+            s.process(BLOCK)
+            vel[0, v, sl] = eng.probe_v[v, :BLOCK]
+            vel[1, v, sl] = s.probe_v[:BLOCK]
+            stick[0, v, sl] = eng.probe_stick[v, :BLOCK]
+            stick[1, v, sl] = s.probe_stick[:BLOCK]
+            total += s.out_body[:BLOCK]
+        mix[0, sl] = eng.mix_body[:BLOCK]
+        mix[1, sl] = total
+    return eng, vel, stick, mix
+
+
+def test_every_string_sounds_and_moves(paired_runs):
+    eng, vel, stick, _ = paired_runs
+    assert eng.sounding_voices() == VOICES
+    late = vel[0, :, -4800:]
+    assert np.all(np.sqrt(np.mean(late ** 2, axis=1)) > 0.05)     # m/s: every string bowed
+    assert np.all(stick[0, :, -4800:].mean(axis=1) > 0.3)          # and mostly sticking
+
+
+def test_bow_point_velocity_matches_the_single_string_kernel(paired_runs):
+    _, vel, _, _ = paired_runs
+    err = np.max(np.abs(vel[0] - vel[1]), axis=1)
+    assert np.all(err < 1e-9), err                                  # m/s
+
+
+def test_stick_slip_sequence_is_identical(paired_runs):
+    _, _, stick, _ = paired_runs
+    assert np.array_equal(stick[0], stick[1])
+
+
+def test_mixed_output_matches_the_sum_of_single_strings(paired_runs):
+    _, _, _, mix = paired_runs
+    assert np.max(np.abs(mix[0])) > 0.05
+    assert np.max(np.abs(mix[0] - mix[1])) < 1e-9
+
+
+def test_lane_state_is_cache_line_aligned():
+    eng = _engine()
+    assert eng.lanes.ctypes.data % 64 == 0 and eng.lane_f.ctypes.data % 64 == 0
+    assert eng.lanes.shape == (SL.chunk_count(VOICES),
+                               SL.padded_modes(eng.coef.shape[2]) * SL.MODE_STRIDE)
