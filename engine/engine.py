@@ -79,7 +79,8 @@ class Engine:
         self.body = np.zeros((nv, nb, K.N_BODY_COEF))
         for v, d in enumerate(designs):
             self.body[v, : d.shape[0]] = d
-        self.body_state = np.zeros((nv, nb, 2))
+        self.body_lanes = SL.aligned_zeros((nc, nb * SL.BODY_STRIDE))
+        SL.load_bodies(self.body, self.phys, self.body_lanes, self.lane_f)
         self.vinfo = np.zeros((nv, EB.N_VINFO), dtype=np.int64)
         self.vflt = np.zeros((nv, EB.N_VFLT))
         self.vflt[:, EB.VF_OPEN_KEY] = [_midi_key(p.string.f0_hz) for p in strings]
@@ -141,7 +142,7 @@ class Engine:
         pitch bend) are forgotten; the global parameter values stay.
         """
         for v in range(self.ctl.shape[0]):
-            EB.silence_voice(v, self.vinfo, self.lanes, self.lane_f, self.body_state, self.ist,
+            EB.silence_voice(v, self.vinfo, self.lanes, self.lane_f, self.body_lanes, self.ist,
                              self.ctl)
             self.ist[v, K.I_COUNTER] = 0
         self.vparam[:] = np.nan
@@ -169,8 +170,8 @@ class Engine:
         if n > self.order.shape[0]:
             raise ParameterError(f"{n} events in one block; at most {self.order.shape[0]}")
         EB.engine_process(frames, out, rows, n, self.order, self.phys, self.coef, self.lanes,
-                          self.lane_i, self.lane_f, self.ist, self.fst, self.ctl, self.tgt, self.alpha, self.body,
-                          self.body_state, 1.0 / BODY_FULL_SCALE_N, 1.0 / BRIDGE_FULL_SCALE_N,
+                          self.lane_i, self.lane_f, self.ist, self.fst, self.ctl, self.tgt, self.alpha,
+                          self.body_lanes, 1.0 / BODY_FULL_SCALE_N, 1.0 / BRIDGE_FULL_SCALE_N,
                           self.vinfo, self.vflt, self.vparam, self.chparam, self.gparam,
                           self.eng, self.efl, self.pmin, self.pmax, self.mix_body,
                           self.mix_bridge, self.probe_v, self.probe_stick)

@@ -121,7 +121,7 @@ ARRAYS = (
     ("lanes", np.float64, 2), ("lane_i", np.int64, 2), ("lane_f", np.float64, 2),
     ("ist", np.int64, 2), ("fst", np.float64, 2),
     ("ctl", np.float64, 2), ("tgt", np.float64, 2), ("alpha", np.float64, 1),
-    ("body", np.float64, 3), ("body_state", np.float64, 3), ("vinfo", np.int64, 2),
+    ("body_lanes", np.float64, 2), ("vinfo", np.int64, 2),
     ("vflt", np.float64, 2), ("vparam", np.float64, 2), ("chparam", np.float64, 2),
     ("gparam", np.float64, 1), ("eng", np.int64, 1), ("efl", np.float64, 1),
     ("pmin", np.float64, 1), ("pmax", np.float64, 1), ("mix_body", np.float64, 1),
@@ -159,8 +159,7 @@ S_FST = _SLOT["fst"]
 S_CTL = _SLOT["ctl"]
 S_TGT = _SLOT["tgt"]
 S_ALPHA = _SLOT["alpha"]
-S_BODY = _SLOT["body"]
-S_BODY_STATE = _SLOT["body_state"]
+S_BODY_LANES = _SLOT["body_lanes"]
 S_VINFO = _SLOT["vinfo"]
 S_VFLT = _SLOT["vflt"]
 S_VPARAM = _SLOT["vparam"]
@@ -254,8 +253,8 @@ def _run_engine(tab, frames, out, events, n_events):
         frames, out, events, n_events, _i64_1(tab, S_ORDER), _f64_2(tab, S_PHYS),
         _f64_3(tab, S_COEF), _f64_2(tab, S_LANES), _i64_2(tab, S_LANE_I),
         _f64_2(tab, S_LANE_F), _i64_2(tab, S_IST), _f64_2(tab, S_FST),
-        _f64_2(tab, S_CTL), _f64_2(tab, S_TGT), _f64_1(tab, S_ALPHA), _f64_3(tab, S_BODY),
-        _f64_3(tab, S_BODY_STATE), fconst[FC_BODY_SCALE], fconst[FC_BRIDGE_SCALE],
+        _f64_2(tab, S_CTL), _f64_2(tab, S_TGT), _f64_1(tab, S_ALPHA),
+        _f64_2(tab, S_BODY_LANES), fconst[FC_BODY_SCALE], fconst[FC_BRIDGE_SCALE],
         _i64_2(tab, S_VINFO), _f64_2(tab, S_VFLT), _f64_2(tab, S_VPARAM),
         _f64_2(tab, S_CHPARAM), _f64_1(tab, S_GPARAM), _i64_1(tab, S_ENG), _f64_1(tab, S_EFL),
         _f64_1(tab, S_PMIN), _f64_1(tab, S_PMAX), _f64_1(tab, S_MIX_BODY),

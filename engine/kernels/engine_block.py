@@ -237,16 +237,16 @@ def start_note(v, ev, now, vinfo, vflt, vparam, eng):
 
 
 @njit(**KERNEL)
-def silence_voice(v, vinfo, lanes, lane_f, body_state, ist, ctl):
+def silence_voice(v, vinfo, lanes, lane_f, body_lanes, ist, ctl):
     vinfo[v, V_STATE] = IDLE
-    SL.clear_lane(v, lanes, lane_f, body_state, ist)
+    SL.clear_lane(v, lanes, lane_f, body_lanes, ist)
     ctl[v, P_CONTACT] = 0.0
     ist[v, S.I_DIRTY] = 1
 
 
 @njit(**KERNEL)
 def apply_event(ev, now, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax,
-                lanes, lane_f, body_state, ist, ctl):
+                lanes, lane_f, body_lanes, ist, ctl):
     kind = int(ev[EV_KIND])
     nv = eng[E_VOICES]
     if kind == NOTE_ON:
@@ -308,7 +308,7 @@ def apply_event(ev, now, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pm
             if vinfo[v, V_STATE] == IDLE or (ch >= 0 and vinfo[v, V_CHANNEL] != ch):
                 continue
             if kind == ALL_SOUND_OFF:
-                silence_voice(v, vinfo, lanes, lane_f, body_state, ist, ctl)
+                silence_voice(v, vinfo, lanes, lane_f, body_lanes, ist, ctl)
             elif vinfo[v, V_STATE] == HELD:
                 vinfo[v, V_STATE] = RELEASED
             compose(v, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax)
@@ -327,8 +327,8 @@ def sort_events(events, n, order):
 
 
 @njit(**KERNEL)
-def run_voices(start, n, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl, tgt, alpha, body,
-               body_state, body_scale, bridge_scale, vinfo, vflt, eng, mix_body, mix_bridge,
+def run_voices(start, n, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl, tgt, alpha,
+               body_lanes, body_scale, bridge_scale, vinfo, vflt, eng, mix_body, mix_bridge,
                probe_v, probe_stick):
     if n <= 0:
         return
@@ -342,13 +342,13 @@ def run_voices(start, n, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl, tgt, 
             sounding += on
         if sounding > 0:
             SL.process_chunk(n, start, c, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl,
-                             alpha, tgt, body, body_state, body_scale, bridge_scale, mix_body,
+                             alpha, tgt, body_lanes, body_scale, bridge_scale, mix_body,
                              mix_bridge, probe_v, probe_stick, vflt, VF_PEAK, nv)
 
 
 @njit(**KERNEL)
 def engine_process(frames, out, events, n_events, order, phys, coef, lanes, lane_i, lane_f,
-                   ist, fst, ctl, tgt, alpha, body, body_state, body_scale, bridge_scale, vinfo,
+                   ist, fst, ctl, tgt, alpha, body_lanes, body_scale, bridge_scale, vinfo,
                    vflt, vparam, chparam, gparam, eng, efl, pmin, pmax, mix_body, mix_bridge,
                    probe_v, probe_stick):
     """Fill ``out[:frames, :]`` (float32) applying ``events[:n_events]`` at their offsets."""
@@ -367,13 +367,13 @@ def engine_process(frames, out, events, n_events, order, phys, coef, lanes, lane
             off = frames - 1 if frames > 0 else 0
         if off > pos:
             run_voices(pos, off - pos, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl, tgt,
-                       alpha, body, body_state, body_scale, bridge_scale, vinfo, vflt, eng,
+                       alpha, body_lanes, body_scale, bridge_scale, vinfo, vflt, eng,
                        mix_body, mix_bridge, probe_v, probe_stick)
             pos = off
         apply_event(ev, eng[E_SAMPLE] + off, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl,
-                    pmin, pmax, lanes, lane_f, body_state, ist, ctl)
+                    pmin, pmax, lanes, lane_f, body_lanes, ist, ctl)
     run_voices(pos, frames - pos, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl, tgt, alpha,
-               body, body_state, body_scale, bridge_scale, vinfo, vflt, eng, mix_body,
+               body_lanes, body_scale, bridge_scale, vinfo, vflt, eng, mix_body,
                mix_bridge, probe_v, probe_stick)
     mix = mix_bridge if eng[E_OUTPUT] == 1 else mix_body
     for i in range(frames):
@@ -384,5 +384,5 @@ def engine_process(frames, out, events, n_events, order, phys, coef, lanes, lane
     for v in range(eng[E_VOICES]):
         if (vinfo[v, V_STATE] == RELEASED and ctl[v, P_CONTACT] < 1e-3
                 and vflt[v, VF_PEAK] < efl[F_IDLE_LEVEL]):
-            silence_voice(v, vinfo, lanes, lane_f, body_state, ist, ctl)
+            silence_voice(v, vinfo, lanes, lane_f, body_lanes, ist, ctl)
     eng[E_SAMPLE] += frames

@@ -104,3 +104,59 @@ def modal_pass(typingctx, n_groups, lanes, x_off, par, lane_f, kick_off, acc_off
         return context.get_dummy_value()
 
     return sig, codegen
+
+
+# --- the body bank of eight strings --------------------------------------------------
+B_B0, B_B1, B_B2, B_A1, B_A2, B_S0, B_S1 = range(7)
+BODY_ROWS = 7                       # per resonator: b0 b1 b2 a1 a2, then the two states
+BODY_STRIDE = BODY_ROWS * LANES
+
+
+@intrinsic
+def body_pass(typingctx, n_res, body_lanes, b_off, lane_f, in_off, direct_off, out_off):
+    """The parallel body resonators (transposed direct form II) of a chunk's strings.
+
+    ``body_lanes[b_off + r * BODY_STRIDE + row * LANES + lane]`` holds resonator
+    ``r``'s coefficients and state; input: the bridge forces at
+    ``lane_f[in_off:]``; output ``direct * bridge + sum of resonators`` at
+    ``lane_f[out_off:]`` (LANES values each).
+    """
+    sig = types.void(n_res, body_lanes, b_off, lane_f, in_off, direct_off, out_off)
+
+    def codegen(context, builder, signature, args):
+        n, b_arr, b_base, f_arr, i_off, d_off, o_off = args
+        i64 = ir.IntType(64)
+        vec = ir.VectorType(ir.DoubleType(), LANES)
+        vptr = vec.as_pointer()
+        bd = context.make_array(signature.args[1])(context, builder, b_arr).data
+        fd = context.make_array(signature.args[3])(context, builder, f_arr).data
+        fma_fn = cgutils.get_or_insert_function(
+            builder.module, ir.FunctionType(vec, [vec, vec, vec]), f"llvm.fma.v{LANES}f64")
+
+        def fma(a, b, c):
+            return builder.call(fma_fn, [a, b, c])
+
+        def at(base, off):
+            return builder.bitcast(builder.gep(base, [off]), vptr)
+
+        x = builder.load(at(fd, i_off), align=8)
+        total = cgutils.alloca_once(builder, vec)
+        builder.store(builder.fmul(builder.load(at(fd, d_off), align=8), x), total)
+        with cgutils.for_range(builder, n) as loop:
+            r = builder.add(b_base, builder.mul(loop.index, ir.Constant(i64, BODY_STRIDE)))
+
+            def row(k):
+                return at(bd, builder.add(r, ir.Constant(i64, k * LANES)))
+            b0, b1, b2 = (builder.load(row(k), align=8) for k in (B_B0, B_B1, B_B2))
+            a1, a2 = (builder.load(row(k), align=8) for k in (B_A1, B_A2))
+            s0 = builder.load(row(B_S0), align=8)
+            s1 = builder.load(row(B_S1), align=8)
+            y = fma(b0, x, s0)
+            builder.store(fma(b1, x, builder.fsub(s1, builder.fmul(a1, y))), row(B_S0), align=8)
+            builder.store(builder.fsub(builder.fmul(b2, x), builder.fmul(a2, y)), row(B_S1),
+                          align=8)
+            builder.store(builder.fadd(builder.load(total), y), total)
+        builder.store(builder.load(total), at(fd, o_off), align=8)
+        return context.get_dummy_value()
+
+    return sig, codegen

@@ -29,20 +29,25 @@ from numba import njit
 
 from ._flags import KERNEL
 from . import string_modal as S
-from .lanes_simd import (GROUP, LANES, MODE_STRIDE, R_A, R_B, R_PHI, R_STATE0, R_W,
-                         modal_pass)
+from .lanes_simd import (BODY_STRIDE, B_S0, B_S1, GROUP, LANES, MODE_STRIDE, R_A, R_B, R_PHI,
+                         R_STATE0, R_W, body_pass, modal_pass)
 
 # --- lane_i: per-chunk integers ----------------------------------------------------
 LI_PARITY = 0          # which state row holds the current displacement
 LI_GROUPS = 1          # mode groups the pass runs (GROUP modes each)
 LI_ON = 2              # LI_ON + l: 1 while lane l sounds
-N_LANE_I = LI_ON + LANES
+LI_STICK = LI_ON + LANES   # LI_STICK + l: this sample's stick state
+N_LANE_I = LI_STICK + LANES
 
 # --- lane_f: per-chunk floats -------------------------------------------------------
 LF_KICK = 0            # LF_KICK + l: pending force-gain x friction force
 LF_VF = LANES          # the pass's sums: sum phi (q+ - q-), then sum w q+
 LF_BR = 2 * LANES
-N_LANE_F = 3 * LANES
+LF_BRIDGE = 3 * LANES  # this sample's bridge force (the body's input), N
+LF_DIRECT = 4 * LANES  # each string's direct share of the bridge force in the body output
+LF_YB = 5 * LANES      # the body output
+LF_VEL = 6 * LANES     # this sample's bow-point velocity (the probe), m/s
+N_LANE_F = 7 * LANES
 
 
 def chunk_count(voices: int) -> int:
@@ -80,6 +85,16 @@ def load_coefficients(c, lane, upto, coef_v, lanes):
         lanes[c, _at(j, R_W, lane)] = coef_v[S.C_W, j]
 
 
+def load_bodies(body, phys, body_lanes, lane_f):
+    """[main thread] Each string's body resonators (biquad rows) into its lane."""
+    for v in range(body.shape[0]):
+        c, lane = divmod(v, LANES)
+        for r in range(body.shape[1]):
+            for k in range(S.N_BODY_COEF):
+                body_lanes[c, r * BODY_STRIDE + k * LANES + lane] = body[v, r, k]
+        lane_f[c, LF_DIRECT + lane] = phys[v, S.P_BODY_DIRECT]
+
+
 @njit(**KERNEL)
 def update_groups(c, lanes, lane_i, ist, nvoices):
     """Mode groups the chunk's pass must run: enough for its widest string."""
@@ -93,7 +108,7 @@ def update_groups(c, lanes, lane_i, ist, nvoices):
 
 
 @njit(**KERNEL)
-def clear_lane(v, lanes, lane_f, body_state, ist):
+def clear_lane(v, lanes, lane_f, body_lanes, ist):
     """Silence one string: its modal state, pending kick and body ring-down."""
     c = v // LANES
     lane = v % LANES
@@ -101,7 +116,9 @@ def clear_lane(v, lanes, lane_f, body_state, ist):
         lanes[c, _at(j, R_STATE0, lane)] = 0.0
         lanes[c, _at(j, R_STATE0 + 1, lane)] = 0.0
     lane_f[c, LF_KICK + lane] = 0.0
-    body_state[v, :, :] = 0.0
+    for r in range(body_lanes.shape[1] // BODY_STRIDE):
+        body_lanes[c, r * BODY_STRIDE + B_S0 * LANES + lane] = 0.0
+        body_lanes[c, r * BODY_STRIDE + B_S1 * LANES + lane] = 0.0
     ist[v, S.I_SLIPPING] = 0
 
 
@@ -115,7 +132,7 @@ def _flush_kick(c, lane, par, mact, lanes, lane_f):
 
 
 @njit(**KERNEL)
-def _lane_tick(v, c, lane, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl, body_state,
+def _lane_tick(v, c, lane, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl, body_lanes,
                nvoices):
     """string_modal._control_tick for one lane: coefficients, gain target, denormals."""
     pitch = ctl[v, S.K_PITCH]
@@ -141,15 +158,16 @@ def _lane_tick(v, c, lane, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl, bod
             k = _at(j, R_STATE0 + r, lane)
             if abs(lanes[c, k]) < S.DENORMAL_FLOOR:
                 lanes[c, k] = 0.0
-    for r in range(body_state.shape[1]):
-        for col in range(2):
-            if abs(body_state[v, r, col]) < S.DENORMAL_FLOOR:
-                body_state[v, r, col] = 0.0
+    for r in range(body_lanes.shape[1] // BODY_STRIDE):
+        for row in (B_S0, B_S1):
+            k = r * BODY_STRIDE + row * LANES + lane
+            if abs(body_lanes[c, k]) < S.DENORMAL_FLOOR:
+                body_lanes[c, k] = 0.0
 
 
 @njit(**KERNEL)
 def process_chunk(n, start, c, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl, alpha, tgt,
-                  body, body_state, body_scale, bridge_scale, mix_body, mix_bridge,
+                  body_lanes, body_scale, bridge_scale, mix_body, mix_bridge,
                   probe_v, probe_stick, peak, peak_col, nvoices):
     """Advance the sounding strings of chunk ``c`` by ``n`` samples.
 
@@ -165,7 +183,8 @@ def process_chunk(n, start, c, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl,
     base = c * LANES
     x_off = c * lanes.shape[1]
     f_off = c * lane_f.shape[1]
-    nbody = body.shape[1]
+    b_off = c * body_lanes.shape[1]
+    n_res = body_lanes.shape[1] // BODY_STRIDE
     for i in range(n):
         o = start + i
         for lane in range(LANES):
@@ -176,41 +195,44 @@ def process_chunk(n, start, c, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl,
                 ctl[v, k] += alpha[k] * (tgt[v, k] - ctl[v, k])
             if ist[v, S.I_COUNTER] % S.CONTROL_TICK == 0 or ist[v, S.I_DIRTY] == 1:
                 _lane_tick(v, c, lane, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl,
-                           body_state, nvoices)
+                           body_lanes, nvoices)
         par = lane_i[c, LI_PARITY]
         modal_pass(lane_i[c, LI_GROUPS], lanes, x_off, par, lane_f, f_off + LF_KICK,
                    f_off + LF_VF)
         lane_i[c, LI_PARITY] = 1 - par
         for lane in range(LANES):
             if lane_i[c, LI_ON + lane] == 0:
+                lane_f[c, LF_BRIDGE + lane] = 0.0
                 continue
             v = base + lane
             # From here on string_modal.process_block's sample: bow, bridge, body, output.
             vfree = lane_f[c, LF_VF + lane] * (0.5 * phys[v, S.P_FS])
             force = ctl[v, S.K_FORCE] * min(max(ctl[v, S.K_CONTACT], 0.0), 1.0)
-            vbow = ctl[v, S.K_SPEED]
             f_str, sticking, slipping = S.friction_force(
-                vfree - vbow, fst[v, S.F_Y], force, phys[v, S.P_MUS], phys[v, S.P_MUD],
-                phys[v, S.P_V0], int(phys[v, S.P_LAW]), ist[v, S.I_SLIPPING])
+                vfree - ctl[v, S.K_SPEED], fst[v, S.F_Y], force, phys[v, S.P_MUS],
+                phys[v, S.P_MUD], phys[v, S.P_V0], int(phys[v, S.P_LAW]),
+                ist[v, S.I_SLIPPING])
             ist[v, S.I_SLIPPING] = slipping
+            lane_i[c, LI_STICK + lane] = sticking
             g = fst[v, S.F_CGAIN] * f_str
             lane_f[c, LF_KICK + lane] = g
-            bridge = lane_f[c, LF_BR + lane] + g * fst[v, S.F_SWPHI]
-            yb = phys[v, S.P_BODY_DIRECT] * bridge
-            for r in range(nbody):
-                y = body[v, r, S.B_B0] * bridge + body_state[v, r, 0]
-                body_state[v, r, 0] = (body[v, r, S.B_B1] * bridge - body[v, r, S.B_A1] * y
-                                       + body_state[v, r, 1])
-                body_state[v, r, 1] = body[v, r, S.B_B2] * bridge - body[v, r, S.B_A2] * y
-                yb += y
+            lane_f[c, LF_BRIDGE + lane] = lane_f[c, LF_BR + lane] + g * fst[v, S.F_SWPHI]
+            lane_f[c, LF_VEL + lane] = vfree + fst[v, S.F_Y] * f_str
+        body_pass(n_res, body_lanes, b_off, lane_f, f_off + LF_BRIDGE, f_off + LF_DIRECT,
+                  f_off + LF_YB)
+        for lane in range(LANES):
+            if lane_i[c, LI_ON + lane] == 0:
+                continue
+            v = base + lane
+            bridge = lane_f[c, LF_BRIDGE + lane]
+            yb = lane_f[c, LF_YB + lane]
             if not (abs(bridge) < S.STATE_LIMIT and abs(yb) < S.STATE_LIMIT):
                 # Never let a broken state reach the output (kernels clamp, never raise).
-                clear_lane(v, lanes, lane_f, body_state, ist)
+                clear_lane(v, lanes, lane_f, body_lanes, ist)
                 ist[v, S.I_RESETS] += 1
                 bridge = 0.0
                 yb = 0.0
-                vfree = vbow
-                f_str = 0.0
+                lane_f[c, LF_VEL + lane] = ctl[v, S.K_SPEED]
             gain = fst[v, S.F_GAIN] + S.GAIN_ALPHA * (fst[v, S.F_GAIN_TGT] - fst[v, S.F_GAIN])
             fst[v, S.F_GAIN] = gain
             ob = S.soft_limit(gain * bridge_scale * bridge)
@@ -218,6 +240,6 @@ def process_chunk(n, start, c, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl,
             mix_bridge[o] += ob
             mix_body[o] += oy
             peak[v, peak_col] = max(peak[v, peak_col], abs(ob), abs(oy))
-            probe_v[v, o] = vfree + fst[v, S.F_Y] * f_str
-            probe_stick[v, o] = sticking
+            probe_v[v, o] = lane_f[c, LF_VEL + lane]
+            probe_stick[v, o] = lane_i[c, LI_STICK + lane]
             ist[v, S.I_COUNTER] += 1
