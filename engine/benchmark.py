@@ -10,6 +10,7 @@ timed with ``perf_counter_ns``.
 from __future__ import annotations
 
 import dataclasses
+import gc
 import os
 import statistics
 import subprocess
@@ -98,10 +99,18 @@ def block_times(voices: int, block: int, *, seconds: float = 1.0,
         eng.process(out, None)
     n = max(10, int(seconds * sample_rate_hz / block))
     t = np.zeros(n)
-    for i in range(n):
-        t0 = time.perf_counter_ns()
-        eng.process(out, None)
-        t[i] = time.perf_counter_ns() - t0
+    # The audio thread runs no Python (the JACK callback is a compiled cfunc), so
+    # the interpreter's garbage collector is kept out of the timed blocks.
+    gc_was_on = gc.isenabled()
+    gc.disable()
+    try:
+        for i in range(n):
+            t0 = time.perf_counter_ns()
+            eng.process(out, None)
+            t[i] = time.perf_counter_ns() - t0
+    finally:
+        if gc_was_on:
+            gc.enable()
     period_ns = block / sample_rate_hz * 1e9
     return {"voices": voices, "block": block, "blocks": n, "period_us": period_ns / 1e3,
             "p50_us": float(np.percentile(t, 50)) / 1e3,
