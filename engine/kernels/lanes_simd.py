@@ -32,6 +32,22 @@ ROWS = 6
 MODE_STRIDE = ROWS * LANES   # float64 values per mode
 
 
+def _vector_tools(builder):
+    """The 8-lane vector type, a pointer cast and a fused multiply-add, for one codegen."""
+    vec = ir.VectorType(ir.DoubleType(), LANES)
+    vptr = vec.as_pointer()
+    fma_fn = cgutils.get_or_insert_function(
+        builder.module, ir.FunctionType(vec, [vec, vec, vec]), f"llvm.fma.v{LANES}f64")
+
+    def fma(a, b, c):
+        return builder.call(fma_fn, [a, b, c])
+
+    def at(base, off):
+        return builder.bitcast(builder.gep(base, [off]), vptr)
+
+    return vec, fma, at
+
+
 @intrinsic
 def modal_pass(typingctx, n_groups, lanes, x_off, par, lane_f, kick_off, acc_off):
     """One sample of ``n_groups * GROUP`` modes for the LANES strings of a chunk.
@@ -50,18 +66,9 @@ def modal_pass(typingctx, n_groups, lanes, x_off, par, lane_f, kick_off, acc_off
     def codegen(context, builder, signature, args):
         n, x_arr, x_base, parity, f_arr, k_off, a_off = args
         i64 = ir.IntType(64)
-        vec = ir.VectorType(ir.DoubleType(), LANES)
-        vptr = vec.as_pointer()
+        vec, fma, at = _vector_tools(builder)
         xd = context.make_array(signature.args[1])(context, builder, x_arr).data
         fd = context.make_array(signature.args[4])(context, builder, f_arr).data
-        fma_fn = cgutils.get_or_insert_function(
-            builder.module, ir.FunctionType(vec, [vec, vec, vec]), f"llvm.fma.v{LANES}f64")
-
-        def fma(a, b, c):
-            return builder.call(fma_fn, [a, b, c])
-
-        def at(base, off):
-            return builder.bitcast(builder.gep(base, [off]), vptr)
 
         def const(v):
             return ir.Constant(i64, v)
@@ -126,18 +133,9 @@ def body_pass(typingctx, n_res, body_lanes, b_off, lane_f, in_off, direct_off, o
     def codegen(context, builder, signature, args):
         n, b_arr, b_base, f_arr, i_off, d_off, o_off = args
         i64 = ir.IntType(64)
-        vec = ir.VectorType(ir.DoubleType(), LANES)
-        vptr = vec.as_pointer()
+        vec, fma, at = _vector_tools(builder)
         bd = context.make_array(signature.args[1])(context, builder, b_arr).data
         fd = context.make_array(signature.args[3])(context, builder, f_arr).data
-        fma_fn = cgutils.get_or_insert_function(
-            builder.module, ir.FunctionType(vec, [vec, vec, vec]), f"llvm.fma.v{LANES}f64")
-
-        def fma(a, b, c):
-            return builder.call(fma_fn, [a, b, c])
-
-        def at(base, off):
-            return builder.bitcast(builder.gep(base, [off]), vptr)
 
         x = builder.load(at(fd, i_off), align=8)
         total = cgutils.alloca_once(builder, vec)
