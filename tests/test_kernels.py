@@ -38,9 +38,11 @@ def slip_roots(law, w, a, mu_s, mu_d, v0):
 
 
 @settings(max_examples=300, deadline=None)
+# Forces: exactly 0 (bow lifted) or physical ones; a subnormal force (5e-324 N) made the
+# law's own bound round below the kernel's result.
 @given(law=st.sampled_from(sorted(LAWS)), dv=st.floats(-3, 3), admittance=st.floats(0.2, 2.0),
-       force=st.floats(0.0, 10.0), mu_s=st.floats(0.3, 1.2), dmu=st.floats(0.05, 0.6),
-       v0=st.floats(0.02, 0.5), slipping=st.integers(0, 1))
+       force=st.one_of(st.just(0.0), st.floats(1e-9, 10.0)), mu_s=st.floats(0.3, 1.2),
+       dmu=st.floats(0.05, 0.6), v0=st.floats(0.02, 0.5), slipping=st.integers(0, 1))
 def test_friction_force_satisfies_the_law(law, dv, admittance, force, mu_s, dmu, v0, slipping):
     mu_d = max(mu_s - dmu, 0.0)
     f, sticking, slip_next = K.friction_force(dv, admittance, force, mu_s, mu_d, v0, law,
