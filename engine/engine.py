@@ -76,11 +76,8 @@ class Engine:
         self.ctl = np.zeros((nv, K.N_CTL))
         self.tgt = np.zeros((nv, K.N_CTL))
         self.alpha = smoothing_coefficients(fs)
-        self.body = np.zeros((nv, nb, K.N_BODY_COEF))
-        for v, d in enumerate(designs):
-            self.body[v, : d.shape[0]] = d
         self.body_lanes = SL.aligned_zeros((nc, nb * SL.BODY_STRIDE))
-        SL.load_bodies(self.body, self.phys, self.body_lanes, self.lane_f)
+        SL.load_bodies(designs, self.phys, self.body_lanes, self.lane_f)
         self.vinfo = np.zeros((nv, EB.N_VINFO), dtype=np.int64)
         self.vflt = np.zeros((nv, EB.N_VFLT))
         self.vflt[:, EB.VF_OPEN_KEY] = [_midi_key(p.string.f0_hz) for p in strings]

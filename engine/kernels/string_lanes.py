@@ -17,9 +17,10 @@ coefficients, copied here into its lane). What differs is the order of work:
 
 Arrays (all owned by ``engine.engine.Engine``): ``lanes[c]`` the chunk's modal
 data (layout in ``lanes_simd``), ``lane_i[c]`` its parity, mode groups and
-which lanes sound, ``lane_f[c]`` the pending kicks and the pass's sums. Voice
+which lanes sound, ``lane_f[c]`` the pending kicks, the passes' inputs and sums,
+``body_lanes[c]`` the chunk's body resonators (coefficients and state). Voice
 ``v`` is lane ``v % LANES`` of chunk ``v // LANES``; per-voice arrays (phys,
-coef, ist, fst, ctl, body) are indexed by ``v`` as in ``string_modal``.
+coef, ist, fst, ctl) are indexed by ``v`` as in ``string_modal``.
 """
 
 import math
@@ -85,13 +86,16 @@ def load_coefficients(c, lane, upto, coef_v, lanes):
         lanes[c, _at(j, R_W, lane)] = coef_v[S.C_W, j]
 
 
-def load_bodies(body, phys, body_lanes, lane_f):
-    """[main thread] Each string's body resonators (biquad rows) into its lane."""
-    for v in range(body.shape[0]):
+def load_bodies(designs, phys, body_lanes, lane_f):
+    """[main thread] Each string's body resonators (``body.design`` rows) into its lane.
+
+    A string with fewer resonators than the widest leaves the rest at zero (silent).
+    """
+    for v, design in enumerate(designs):
         c, lane = divmod(v, LANES)
-        for r in range(body.shape[1]):
+        for r in range(design.shape[0]):
             for k in range(S.N_BODY_COEF):
-                body_lanes[c, r * BODY_STRIDE + k * LANES + lane] = body[v, r, k]
+                body_lanes[c, r * BODY_STRIDE + k * LANES + lane] = design[r, k]
         lane_f[c, LF_DIRECT + lane] = phys[v, S.P_BODY_DIRECT]
 
 
@@ -108,13 +112,18 @@ def update_groups(c, lanes, lane_i, ist, nvoices):
 
 
 @njit(**KERNEL)
+def _zero_modes(c, lane, lo, hi, lanes):
+    for j in range(lo, hi):
+        lanes[c, _at(j, R_STATE0, lane)] = 0.0
+        lanes[c, _at(j, R_STATE0 + 1, lane)] = 0.0
+
+
+@njit(**KERNEL)
 def clear_lane(v, lanes, lane_f, body_lanes, ist):
     """Silence one string: its modal state, pending kick and body ring-down."""
     c = v // LANES
     lane = v % LANES
-    for j in range(lanes.shape[1] // MODE_STRIDE):
-        lanes[c, _at(j, R_STATE0, lane)] = 0.0
-        lanes[c, _at(j, R_STATE0 + 1, lane)] = 0.0
+    _zero_modes(c, lane, 0, lanes.shape[1] // MODE_STRIDE, lanes)
     lane_f[c, LF_KICK + lane] = 0.0
     for r in range(body_lanes.shape[1] // BODY_STRIDE):
         body_lanes[c, r * BODY_STRIDE + B_S0 * LANES + lane] = 0.0
@@ -146,9 +155,7 @@ def _lane_tick(v, c, lane, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl, bod
         S.update_modes(phys[v], coef[v], ist[v], fst[v], pitch, beta)
         mact = ist[v, S.I_MACT]
         load_coefficients(c, lane, max(mact, old_mact), coef[v], lanes)
-        for j in range(mact, old_mact):
-            lanes[c, _at(j, R_STATE0, lane)] = 0.0
-            lanes[c, _at(j, R_STATE0 + 1, lane)] = 0.0
+        _zero_modes(c, lane, mact, old_mact, lanes)      # modes a rising note drops
         ist[v, S.I_DIRTY] = 0
         if mact != old_mact:
             update_groups(c, lanes, lane_i, ist, nvoices)
