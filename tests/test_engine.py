@@ -246,6 +246,31 @@ def test_poly_mode_steals_the_oldest_released_voice():
     assert keys == [60, 64, 67]
 
 
+def test_poly_notes_share_a_chunk_with_notes_near_their_pitch():
+    """Strings run LANES to a chunk, at the mode count of the chunk's lowest string:
+    low and high notes played alternately must land in separate chunks."""
+    from dataclasses import replace
+    from engine.kernels import string_lanes as SL
+    from engine.kernels import string_modal as S
+    lanes = SL.LANES
+    inst = replace(presets.load_instrument("violin-g"), mode="poly", voices=2 * lanes)
+    e = Engine(inst)
+    e.activate(RATE, 256, 1)
+    ev = EventBuffer()
+    for i in range(lanes):
+        ev.note_on(0, 55 + i % 3, 0.5)        # low: G3..A3
+        ev.note_on(0, 79 + i % 3, 0.5)        # high: two octaves up
+    e.process(np.zeros((64, 1), dtype=np.float32), ev)
+    keys = e.vinfo[:2 * lanes, EB.V_KEY].reshape(2, lanes)
+    assert {tuple(sorted(set(row))) for row in keys.tolist()} == {(55, 56, 57), (79, 80, 81)}
+    # The high chunk's pass is as short as its own strings need.
+    modes = e.ist[:2 * lanes, S.I_MACT].reshape(2, lanes)
+    groups = e.lane_i[:2, SL.LI_GROUPS]
+    for c in range(2):
+        assert groups[c] == -(-modes[c].max() // SL.GROUP)
+    assert groups.min() * 3 < groups.max()
+
+
 def test_buffer_larger_than_max_block_is_refused(violin):
     with pytest.raises(Exception, match="expected"):
         violin.process(np.zeros((2048, 1), dtype=np.float32), None)

@@ -158,15 +158,49 @@ def find_note(note_id, channel, key, vinfo, want_state):
     return -1
 
 
+OPEN_CHUNK_SEMITONES = 3.0   # a free voice in an empty chunk counts as a chunk this far off
+
+
 @njit(**KERNEL)
-def allocate_poly(vinfo, nvoices):
-    """Free voice first, else the oldest released, else the oldest held."""
+def _chunk_fit(key, vinfo, nvoices):
+    """The idle voice whose chunk of LANES strings sounds nearest to ``key``, or -1.
+
+    A chunk's modal pass runs as many modes as its lowest string needs, for all
+    its lanes: a high note beside a low one pays for the low one's modes. So a
+    new note goes where the lowest sounding key is nearest its own (in
+    semitones); an empty chunk is taken only when none is within
+    OPEN_CHUNK_SEMITONES.
+    """
     best = -1
-    for want in (IDLE, RELEASED, HELD):
+    best_cost = 1e9
+    for c in range((nvoices + SL.LANES - 1) // SL.LANES):
+        free = -1
+        lowest = 1e9
+        for v in range(c * SL.LANES, min((c + 1) * SL.LANES, nvoices)):
+            if vinfo[v, V_STATE] == IDLE:
+                if free < 0:
+                    free = v
+            else:
+                lowest = min(lowest, vinfo[v, V_KEY])
+        if free < 0:
+            continue
+        cost = OPEN_CHUNK_SEMITONES if lowest == 1e9 else abs(key - lowest)
+        if cost < best_cost:
+            best, best_cost = free, cost
+    return best
+
+
+@njit(**KERNEL)
+def allocate_poly(key, vinfo, nvoices):
+    """An idle voice (in the chunk that fits ``key``), else the oldest released, else
+    the oldest held."""
+    v = _chunk_fit(key, vinfo, nvoices)
+    if v >= 0:
+        return v
+    best = -1
+    for want in (RELEASED, HELD):
         for v in range(nvoices):
             if vinfo[v, V_STATE] == want:
-                if want == IDLE:
-                    return v
                 if best < 0 or vinfo[v, V_SERIAL] < vinfo[best, V_SERIAL]:
                     best = v
         if best >= 0:
@@ -251,7 +285,7 @@ def apply_event(ev, now, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pm
     nv = eng[E_VOICES]
     if kind == NOTE_ON:
         if eng[E_MODE] == MODE_POLY:
-            v = allocate_poly(vinfo, nv)
+            v = allocate_poly(ev[EV_KEY], vinfo, nv)
         else:
             v = allocate_string(ev[EV_KEY], now, vinfo, vflt, efl, nv)
         if v < 0:
