@@ -18,6 +18,7 @@ from engine.engine import Engine
 from engine.events import EventBuffer
 from engine.kernels import engine_block as EB
 from engine.kernels import string_lanes as SL
+from engine.kernels import string_modal as S
 from engine.params import param
 from engine.voice import BowedString
 
@@ -47,9 +48,20 @@ def _block_events(b):
     return ev
 
 
-@pytest.fixture(scope="module")
-def paired_runs():
+def _set_law(phys, law):
+    phys[S.P_LAW] = law
+
+
+@pytest.fixture(scope="module", params=["hyperbolic", "mixed laws"])
+def paired_runs(request):
+    """Both kernels through the same 0.32 s. "mixed laws": every other string on the
+    exponential friction law, which the lanes kernel solves apart from the 8-wide
+    hyperbolic bow pass."""
+    mixed = request.param == "mixed laws"
     eng = _engine()
+    if mixed:
+        for v in range(1, VOICES, 2):
+            _set_law(eng.phys[v], S.LAW_EXPONENTIAL)
     string = presets.load_instrument("violin-g").voice_strings()[0]
     singles = []
     out = np.zeros((BLOCK, 1), dtype=np.float32)
@@ -64,6 +76,8 @@ def paired_runs():
             for v in range(VOICES):
                 s = BowedString(string)
                 s.activate(FS, BLOCK)
+                if mixed and v % 2 == 1:
+                    _set_law(s.phys, S.LAW_EXPONENTIAL)
                 start = eng.tgt[v].copy()
                 start[EB.P_CONTACT] = 0.0           # a note starts with the bow landing
                 s.set_controls(start)

@@ -20,6 +20,8 @@ from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
+from . import string_modal as S
+
 LANES = 8          # strings per chunk: one 512-bit vector of float64
 GROUP = 4          # modes per loop trip, each with its own accumulators (hides FMA latency)
 R_STATE0 = 0
@@ -30,6 +32,30 @@ R_PHI = 4
 R_W = 5
 ROWS = 6
 MODE_STRIDE = ROWS * LANES   # float64 values per mode
+
+
+# --- lane_f: a chunk's per-string scalars, one block of LANES values per quantity --------
+(LF_KICK,      # pending force gain x friction force (added in the next modal pass)
+ LF_VF,        # the modal pass's sums: sum phi (q+ - q-), then sum w q+
+ LF_BR,
+ LF_BRIDGE,    # this sample's bridge force (the body's input), N
+ LF_DIRECT,    # each string's direct share of the bridge force in the body output
+ LF_YB,        # the body output
+ LF_VEL,       # this sample's bow-point velocity (the probe), m/s
+ LF_STICK,     # 1.0 while the bow sticks this sample
+ LF_SLIP,      # 1.0 while the friction solve is on its slip branch (hysteresis)
+ LF_SOLVE,     # 1.0 for a sounding string on the hyperbolic law (the bow pass solves it)
+ LF_HALF_FS,   # per string, copied from phys / fst for the bow pass: 0.5 fs (Hz),
+ LF_Y,         # bow-point admittance (m/s/N), friction law constants,
+ LF_MUS,
+ LF_MUD,
+ LF_V0,
+ LF_CGAIN,     # the force gain and the bridge weight of the bow-point shape
+ LF_SWPHI) = (k * LANES for k in range(17))
+LF_CTL = 17 * LANES                   # + k * LANES: smoothed control k (string_modal K_*)
+LF_TGT = LF_CTL + S.N_CTL * LANES     # + k * LANES: its target
+LF_ALPHA = LF_TGT + S.N_CTL * LANES   # + k * LANES: its smoothing coefficient
+N_LANE_F = LF_ALPHA + S.N_CTL * LANES
 
 
 def _vector_tools(builder):
@@ -155,6 +181,114 @@ def body_pass(typingctx, n_res, body_lanes, b_off, lane_f, in_off, direct_off, o
                           align=8)
             builder.store(builder.fadd(builder.load(total), y), total)
         builder.store(builder.load(total), at(fd, o_off), align=8)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+# --- controls and bow of eight strings ------------------------------------------------
+@intrinsic
+def smooth_pass(typingctx, lane_f, f_off):
+    """One sample of control smoothing for a chunk: ctl += alpha (tgt - ctl).
+
+    Multiply then add, not fused, so each lane rounds as ``string_modal`` does.
+    """
+    sig = types.void(lane_f, f_off)
+
+    def codegen(context, builder, signature, args):
+        f_arr, off = args
+        i64 = ir.IntType(64)
+        _, _, at = _vector_tools(builder)
+        fd = context.make_array(signature.args[0])(context, builder, f_arr).data
+        for k in range(S.N_CTL):
+            c_at = at(fd, builder.add(off, ir.Constant(i64, LF_CTL + k * LANES)))
+            t = builder.load(at(fd, builder.add(off, ir.Constant(i64, LF_TGT + k * LANES))),
+                             align=8)
+            a = builder.load(at(fd, builder.add(off, ir.Constant(i64, LF_ALPHA + k * LANES))),
+                             align=8)
+            c = builder.load(c_at, align=8)
+            builder.store(builder.fadd(c, builder.fmul(a, builder.fsub(t, c))), c_at, align=8)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def bow_pass(typingctx, lane_f, f_off):
+    """The friction solve of a chunk's strings for one sample, hyperbolic law, 8-wide.
+
+    ``string_modal.friction_force`` with its branches as selects (same operations
+    in the same order, so each lane matches it): the stick and slip forces are
+    both computed and the stick state picks one. Reads the modal sums, controls
+    and per-string constants in ``lane_f`` (layout above); writes the kick, the
+    bridge force, the bow-point velocity and the stick / slip states of the lanes
+    marked in LF_SOLVE; the others keep their values (bridge force 0). Strings on
+    the exponential law are solved after this by the scalar routine.
+    """
+    sig = types.void(lane_f, f_off)
+
+    def codegen(context, builder, signature, args):
+        f_arr, off = args
+        i64 = ir.IntType(64)
+        vec, _, at = _vector_tools(builder)
+        fd = context.make_array(signature.args[0])(context, builder, f_arr).data
+        fn_t = ir.FunctionType(vec, [vec])
+        sqrt_fn = cgutils.get_or_insert_function(builder.module, fn_t, f"llvm.sqrt.v{LANES}f64")
+        fabs_fn = cgutils.get_or_insert_function(builder.module, fn_t, f"llvm.fabs.v{LANES}f64")
+
+        def ptr(col):
+            return at(fd, builder.add(off, ir.Constant(i64, col)))
+
+        def load(col):
+            return builder.load(ptr(col), align=8)
+
+        def splat(x):
+            return ir.Constant(vec, [x] * LANES)
+
+        def lt(a, b):
+            return builder.fcmp_ordered("<", a, b)
+
+        fmul, fadd, fsub, sel = builder.fmul, builder.fadd, builder.fsub, builder.select
+        zero, one = splat(0.0), splat(1.0)
+        vfree = fmul(load(LF_VF), load(LF_HALF_FS))
+        contact = load(LF_CTL + S.K_CONTACT * LANES)
+        contact = sel(lt(zero, contact), contact, zero)          # max(contact, 0)
+        contact = sel(lt(contact, one), contact, one)            # min(.., 1)
+        force = fmul(load(LF_CTL + S.K_FORCE * LANES), contact)
+        dv = fsub(vfree, load(LF_CTL + S.K_SPEED * LANES))
+        y, mus, mud, v0 = load(LF_Y), load(LF_MUS), load(LF_MUD), load(LF_V0)
+        active = builder.and_(lt(zero, force), lt(zero, y))
+        a = fmul(y, force)
+        w = builder.call(fabs_fn, [dv])
+        sign = sel(builder.fcmp_ordered(">=", dv, zero), one, splat(-1.0))
+        dmu = fsub(mus, mud)
+        can_stick = builder.fcmp_ordered("<=", w, fmul(a, mus))
+        p = fsub(w, fmul(a, mud))
+        pv = fadd(p, v0)
+        disc = fsub(fmul(pv, pv), fmul(fmul(fmul(splat(4.0), v0), a), dmu))
+        has_root = builder.fcmp_ordered(">=", disc, zero)
+        root = builder.call(sqrt_fn, [sel(has_root, disc, zero)])
+        x = fmul(splat(0.5), fadd(fsub(p, v0), root))
+        slip_ok = builder.and_(has_root, lt(zero, x))
+        x = sel(slip_ok, x, zero)
+        mu = fadd(mud, builder.fdiv(fmul(dmu, v0), fadd(v0, x)))
+        was_slipping = lt(zero, load(LF_SLIP))
+        stick = builder.and_(can_stick, builder.not_(builder.and_(was_slipping, slip_ok)))
+        f_stick = builder.fdiv(builder.fneg(dv), y)
+        f_slip = fmul(fmul(builder.fneg(sign), mu), force)
+        f = sel(active, sel(stick, f_stick, f_slip), zero)
+        g = fmul(load(LF_CGAIN), f)
+        on = lt(zero, load(LF_SOLVE))
+
+        def keep(col, new):
+            builder.store(sel(on, new, load(col)), ptr(col), align=8)
+
+        keep(LF_KICK, g)
+        keep(LF_VEL, fadd(vfree, fmul(y, f)))
+        keep(LF_STICK, sel(builder.and_(active, stick), one, zero))
+        keep(LF_SLIP, sel(builder.and_(active, builder.not_(stick)), one, zero))
+        bridge = fadd(load(LF_BR), fmul(g, load(LF_SWPHI)))
+        builder.store(sel(on, bridge, zero), ptr(LF_BRIDGE), align=8)
         return context.get_dummy_value()
 
     return sig, codegen

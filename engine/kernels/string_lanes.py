@@ -30,25 +30,18 @@ from numba import njit
 
 from ._flags import KERNEL
 from . import string_modal as S
-from .lanes_simd import (BODY_STRIDE, B_S0, B_S1, GROUP, LANES, MODE_STRIDE, R_A, R_B, R_PHI,
-                         R_STATE0, R_W, body_pass, modal_pass)
+from .lanes_simd import (BODY_STRIDE, B_S0, B_S1, GROUP, LANES, LF_ALPHA, LF_BR, LF_BRIDGE,
+                         LF_CGAIN, LF_CTL, LF_DIRECT, LF_HALF_FS, LF_KICK, LF_MUD, LF_MUS,
+                         LF_SOLVE, LF_SLIP, LF_STICK, LF_SWPHI, LF_TGT, LF_V0, LF_VEL, LF_VF,
+                         LF_Y, LF_YB, MODE_STRIDE, N_LANE_F, R_A, R_B, R_PHI, R_STATE0, R_W,
+                         body_pass, bow_pass, modal_pass, smooth_pass)
 
-# --- lane_i: per-chunk integers ----------------------------------------------------
+# --- lane_i: per-chunk integers (lane_f's layout is in lanes_simd) -------------------
 LI_PARITY = 0          # which state row holds the current displacement
 LI_GROUPS = 1          # mode groups the pass runs (GROUP modes each)
 LI_ON = 2              # LI_ON + l: 1 while lane l sounds
-LI_STICK = LI_ON + LANES   # LI_STICK + l: this sample's stick state
-N_LANE_I = LI_STICK + LANES
-
-# --- lane_f: per-chunk floats -------------------------------------------------------
-LF_KICK = 0            # LF_KICK + l: pending force-gain x friction force
-LF_VF = LANES          # the pass's sums: sum phi (q+ - q-), then sum w q+
-LF_BR = 2 * LANES
-LF_BRIDGE = 3 * LANES  # this sample's bridge force (the body's input), N
-LF_DIRECT = 4 * LANES  # each string's direct share of the bridge force in the body output
-LF_YB = 5 * LANES      # the body output
-LF_VEL = 6 * LANES     # this sample's bow-point velocity (the probe), m/s
-N_LANE_F = 7 * LANES
+LI_EXP = LI_ON + LANES   # lanes on the exponential friction law (solved by the scalar routine)
+N_LANE_I = LI_EXP + 1
 
 
 def chunk_count(voices: int) -> int:
@@ -125,6 +118,7 @@ def clear_lane(v, lanes, lane_f, body_lanes, ist):
     lane = v % LANES
     _zero_modes(c, lane, 0, lanes.shape[1] // MODE_STRIDE, lanes)
     lane_f[c, LF_KICK + lane] = 0.0
+    lane_f[c, LF_SLIP + lane] = 0.0
     for r in range(body_lanes.shape[1] // BODY_STRIDE):
         body_lanes[c, r * BODY_STRIDE + B_S0 * LANES + lane] = 0.0
         body_lanes[c, r * BODY_STRIDE + B_S1 * LANES + lane] = 0.0
@@ -173,6 +167,82 @@ def _lane_tick(v, c, lane, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl, bod
 
 
 @njit(**KERNEL)
+def _lane_constants(v, c, lane, phys, fst, lane_f):
+    """The per-string values the bow pass reads, into the chunk's lane (after a tick)."""
+    lane_f[c, LF_Y + lane] = fst[v, S.F_Y]
+    lane_f[c, LF_CGAIN + lane] = fst[v, S.F_CGAIN]
+    lane_f[c, LF_SWPHI + lane] = fst[v, S.F_SWPHI]
+    lane_f[c, LF_HALF_FS + lane] = 0.5 * phys[v, S.P_FS]
+    lane_f[c, LF_MUS + lane] = phys[v, S.P_MUS]
+    lane_f[c, LF_MUD + lane] = phys[v, S.P_MUD]
+    lane_f[c, LF_V0 + lane] = phys[v, S.P_V0]
+
+
+@njit(**KERNEL)
+def _enter_chunk(c, phys, lane_i, lane_f, ist, fst, ctl, alpha, tgt, nvoices):
+    """Copy the chunk's per-string controls and constants into its lanes (structure
+    of arrays, so smoothing and the bow run 8-wide); count exponential-law lanes."""
+    n_exp = 0
+    for lane in range(LANES):
+        v = c * LANES + lane
+        on = lane_i[c, LI_ON + lane]
+        lane_f[c, LF_SOLVE + lane] = 0.0
+        if v >= nvoices:
+            continue
+        for k in range(S.N_CTL):
+            lane_f[c, LF_CTL + k * LANES + lane] = ctl[v, k]
+            lane_f[c, LF_TGT + k * LANES + lane] = tgt[v, k]
+            lane_f[c, LF_ALPHA + k * LANES + lane] = alpha[k]
+        _lane_constants(v, c, lane, phys, fst, lane_f)
+        lane_f[c, LF_SLIP + lane] = float(ist[v, S.I_SLIPPING])
+        if on == 1:
+            if int(phys[v, S.P_LAW]) == S.LAW_EXPONENTIAL:
+                n_exp += 1
+            else:
+                lane_f[c, LF_SOLVE + lane] = 1.0
+    lane_i[c, LI_EXP] = n_exp
+
+
+@njit(**KERNEL)
+def _sync_controls(v, c, lane, lane_f, ctl):
+    for k in range(S.N_CTL):
+        ctl[v, k] = lane_f[c, LF_CTL + k * LANES + lane]
+
+
+@njit(**KERNEL)
+def _leave_chunk(c, lane_i, lane_f, ist, ctl):
+    for lane in range(LANES):
+        if lane_i[c, LI_ON + lane] == 1:
+            v = c * LANES + lane
+            _sync_controls(v, c, lane, lane_f, ctl)
+            ist[v, S.I_SLIPPING] = int(lane_f[c, LF_SLIP + lane])
+
+
+@njit(**KERNEL)
+def _exponential_lanes(c, phys, lane_i, lane_f):
+    """The scalar friction solve for lanes on the exponential law (the bow pass does
+    the hyperbolic law only), overwriting what the bow pass wrote for them."""
+    for lane in range(LANES):
+        v = c * LANES + lane
+        if lane_i[c, LI_ON + lane] == 0 or int(phys[v, S.P_LAW]) != S.LAW_EXPONENTIAL:
+            continue
+        vfree = lane_f[c, LF_VF + lane] * lane_f[c, LF_HALF_FS + lane]
+        contact = min(max(lane_f[c, LF_CTL + S.K_CONTACT * LANES + lane], 0.0), 1.0)
+        force = lane_f[c, LF_CTL + S.K_FORCE * LANES + lane] * contact
+        y = lane_f[c, LF_Y + lane]
+        f_str, sticking, slipping = S.friction_force(
+            vfree - lane_f[c, LF_CTL + S.K_SPEED * LANES + lane], y, force,
+            lane_f[c, LF_MUS + lane], lane_f[c, LF_MUD + lane], lane_f[c, LF_V0 + lane],
+            S.LAW_EXPONENTIAL, int(lane_f[c, LF_SLIP + lane]))
+        g = lane_f[c, LF_CGAIN + lane] * f_str
+        lane_f[c, LF_KICK + lane] = g
+        lane_f[c, LF_BRIDGE + lane] = lane_f[c, LF_BR + lane] + g * lane_f[c, LF_SWPHI + lane]
+        lane_f[c, LF_VEL + lane] = vfree + y * f_str
+        lane_f[c, LF_STICK + lane] = float(sticking)
+        lane_f[c, LF_SLIP + lane] = float(slipping)
+
+
+@njit(**KERNEL)
 def process_chunk(n, start, c, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl, alpha, tgt,
                   body_lanes, body_scale, bridge_scale, mix_body, mix_bridge,
                   probe_v, probe_stick, peak, peak_col, nvoices):
@@ -183,48 +253,39 @@ def process_chunk(n, start, c, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl,
     its probes at ``start .. start + n - 1``; ``peak[v, peak_col]`` rises to the
     string's largest |output|. Controls move toward ``tgt[v]``.
 
-    The per-string work is written out here rather than called: passing an
-    array to a compiled call (or to a numba-inlined one) costs two atomic
-    reference-count updates per array, which was 3/4 of the time.
+    The controls, friction constants and stick/slip states live in the chunk's
+    lanes of ``lane_f`` while the chunk runs (``_enter_chunk``; written back to
+    ``ctl`` and ``ist`` at the end and before each control tick). The remaining
+    per-string work is written out here rather than called: passing an array to
+    a compiled call (or to a numba-inlined one) costs two atomic reference-count
+    updates per array, which was 3/4 of the time.
     """
     base = c * LANES
     x_off = c * lanes.shape[1]
     f_off = c * lane_f.shape[1]
     b_off = c * body_lanes.shape[1]
     n_res = body_lanes.shape[1] // BODY_STRIDE
+    _enter_chunk(c, phys, lane_i, lane_f, ist, fst, ctl, alpha, tgt, nvoices)
     for i in range(n):
         o = start + i
+        smooth_pass(lane_f, f_off)
         for lane in range(LANES):
             if lane_i[c, LI_ON + lane] == 0:
                 continue
             v = base + lane
-            for k in range(S.N_CTL):
-                ctl[v, k] += alpha[k] * (tgt[v, k] - ctl[v, k])
             if ist[v, S.I_COUNTER] % S.CONTROL_TICK == 0 or ist[v, S.I_DIRTY] == 1:
+                _sync_controls(v, c, lane, lane_f, ctl)
                 _lane_tick(v, c, lane, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl,
                            body_lanes, nvoices)
+                _lane_constants(v, c, lane, phys, fst, lane_f)
         par = lane_i[c, LI_PARITY]
         modal_pass(lane_i[c, LI_GROUPS], lanes, x_off, par, lane_f, f_off + LF_KICK,
                    f_off + LF_VF)
         lane_i[c, LI_PARITY] = 1 - par
-        for lane in range(LANES):
-            if lane_i[c, LI_ON + lane] == 0:
-                lane_f[c, LF_BRIDGE + lane] = 0.0
-                continue
-            v = base + lane
-            # From here on string_modal.process_block's sample: bow, bridge, body, output.
-            vfree = lane_f[c, LF_VF + lane] * (0.5 * phys[v, S.P_FS])
-            force = ctl[v, S.K_FORCE] * min(max(ctl[v, S.K_CONTACT], 0.0), 1.0)
-            f_str, sticking, slipping = S.friction_force(
-                vfree - ctl[v, S.K_SPEED], fst[v, S.F_Y], force, phys[v, S.P_MUS],
-                phys[v, S.P_MUD], phys[v, S.P_V0], int(phys[v, S.P_LAW]),
-                ist[v, S.I_SLIPPING])
-            ist[v, S.I_SLIPPING] = slipping
-            lane_i[c, LI_STICK + lane] = sticking
-            g = fst[v, S.F_CGAIN] * f_str
-            lane_f[c, LF_KICK + lane] = g
-            lane_f[c, LF_BRIDGE + lane] = lane_f[c, LF_BR + lane] + g * fst[v, S.F_SWPHI]
-            lane_f[c, LF_VEL + lane] = vfree + fst[v, S.F_Y] * f_str
+        # From here on string_modal.process_block's sample: bow, bridge, body, output.
+        bow_pass(lane_f, f_off)
+        if lane_i[c, LI_EXP] > 0:
+            _exponential_lanes(c, phys, lane_i, lane_f)
         body_pass(n_res, body_lanes, b_off, lane_f, f_off + LF_BRIDGE, f_off + LF_DIRECT,
                   f_off + LF_YB)
         for lane in range(LANES):
@@ -239,7 +300,7 @@ def process_chunk(n, start, c, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl,
                 ist[v, S.I_RESETS] += 1
                 bridge = 0.0
                 yb = 0.0
-                lane_f[c, LF_VEL + lane] = ctl[v, S.K_SPEED]
+                lane_f[c, LF_VEL + lane] = lane_f[c, LF_CTL + S.K_SPEED * LANES + lane]
             gain = fst[v, S.F_GAIN] + S.GAIN_ALPHA * (fst[v, S.F_GAIN_TGT] - fst[v, S.F_GAIN])
             fst[v, S.F_GAIN] = gain
             ob = S.soft_limit(gain * bridge_scale * bridge)
@@ -248,5 +309,6 @@ def process_chunk(n, start, c, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl,
             mix_body[o] += oy
             peak[v, peak_col] = max(peak[v, peak_col], abs(ob), abs(oy))
             probe_v[v, o] = lane_f[c, LF_VEL + lane]
-            probe_stick[v, o] = lane_i[c, LI_STICK + lane]
+            probe_stick[v, o] = int(lane_f[c, LF_STICK + lane])
             ist[v, S.I_COUNTER] += 1
+    _leave_chunk(c, lane_i, lane_f, ist, ctl)
