@@ -1,17 +1,41 @@
-"""Regenerate benchmarks/RESULTS.md (and results.json) on this machine.
+"""Regenerate benchmarks/RESULTS.md (with results.json and latency.json) on this machine.
 
-Usage: .venv/bin/python benchmarks/run.py     (takes a few minutes)
+Usage: .venv/bin/python benchmarks/run.py     (takes a few minutes; needs jackd for the
+latency rows: they start their own servers, see latency.py)
 """
 
 import os
 import sys
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
+sys.path.insert(0, HERE)
 
 from cli.main import main  # noqa: E402
+import latency  # noqa: E402
+
+
+def _append(path: str, text: str) -> None:
+    with open(path) as f:
+        body = f.read()
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "w") as f:
+        f.write(body.rstrip("\n") + "\n\n" + text)
+    os.replace(tmp, path)
+
 
 if __name__ == "__main__":
-    here = os.path.join(ROOT, "benchmarks")
-    sys.exit(main(["bench", "--json", os.path.join(here, "results.json"),
-                   "--markdown", os.path.join(here, "RESULTS.md")]))
+    results = os.path.join(HERE, "RESULTS.md")
+    status = main(["bench", "--json", os.path.join(HERE, "results.json"),
+                   "--markdown", results])
+    if status != 0:
+        sys.exit(status)
+    try:
+        rows = latency.measure()
+    except RuntimeError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        sys.exit(2)
+    print(latency.table(rows))
+    latency.write_json(os.path.join(HERE, "latency.json"), rows)
+    _append(results, latency.markdown(rows))
