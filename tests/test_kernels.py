@@ -67,7 +67,11 @@ def test_friction_force_satisfies_the_law(law, dv, admittance, force, mu_s, dmu,
     # Hysteresis: while slipping, stay slipping exactly when a slip solution exists.
     if slipping == 1 and can_stick:
         exists = slip_roots(law, abs(dv), admittance * force, mu_s, mu_d, v0)
-        assert (not sticking) == exists
+        # At |dv| = Y F mu_s the slip root is x = 0 up to rounding: slipping at zero
+        # relative velocity is sticking, either answer is the same force (found by
+        # hypothesis: dv 0.5, Y 1, F 0.5, mu_s 1, mu_d 0.4, v0 0.5).
+        on_boundary = abs(abs(dv) - admittance * force * mu_s) <= 1e-12 * max(abs(dv), 1.0)
+        assert (not sticking) == exists or on_boundary
 
 
 def reference_render(voice, rows):

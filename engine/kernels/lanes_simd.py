@@ -51,8 +51,9 @@ MODE_STRIDE = ROWS * LANES   # float64 values per mode
  LF_MUD,
  LF_V0,
  LF_CGAIN,     # the force gain and the bridge weight of the bow-point shape
- LF_SWPHI) = (k * LANES for k in range(17))
-LF_CTL = 17 * LANES                   # + k * LANES: smoothed control k (string_modal K_*)
+ LF_SWPHI,
+ LF_GAIN_DB) = (k * LANES for k in range(18))   # the output gain (dB) F_GAIN_TGT was made for
+LF_CTL = 18 * LANES                   # + k * LANES: smoothed control k (string_modal K_*)
 LF_TGT = LF_CTL + S.N_CTL * LANES     # + k * LANES: its target
 LF_ALPHA = LF_TGT + S.N_CTL * LANES   # + k * LANES: its smoothing coefficient
 N_LANE_F = LF_ALPHA + S.N_CTL * LANES
@@ -289,6 +290,44 @@ def bow_pass(typingctx, lane_f, f_off):
         keep(LF_SLIP, sel(builder.and_(active, builder.not_(stick)), one, zero))
         bridge = fadd(load(LF_BR), fmul(g, load(LF_SWPHI)))
         builder.store(sel(on, bridge, zero), ptr(LF_BRIDGE), align=8)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def flush_pass(typingctx, n_groups, lanes, x_off, n_res, body_lanes, b_off):
+    """Flush modal and body states below DENORMAL_FLOOR to zero, all lanes of a chunk.
+
+    Done at the control tick, as ``string_modal`` does per string: a decaying
+    string's states would otherwise go subnormal, ~100x slower to compute.
+    """
+    sig = types.void(n_groups, lanes, x_off, n_res, body_lanes, b_off)
+
+    def codegen(context, builder, signature, args):
+        n, x_arr, x_base, nr, b_arr, b_base = args
+        i64 = ir.IntType(64)
+        vec, _, at = _vector_tools(builder)
+        fabs_fn = cgutils.get_or_insert_function(
+            builder.module, ir.FunctionType(vec, [vec]), f"llvm.fabs.v{LANES}f64")
+        floor = ir.Constant(vec, [S.DENORMAL_FLOOR] * LANES)
+        zero = ir.Constant(vec, [0.0] * LANES)
+
+        def flush(data, base, index, stride, rows):
+            first = builder.add(base, builder.mul(index, ir.Constant(i64, stride)))
+            for row in rows:
+                p = at(data, builder.add(first, ir.Constant(i64, row * LANES)))
+                x = builder.load(p, align=8)
+                tiny = builder.fcmp_ordered("<", builder.call(fabs_fn, [x]), floor)
+                builder.store(builder.select(tiny, zero, x), p, align=8)
+
+        xd = context.make_array(signature.args[1])(context, builder, x_arr).data
+        modes = builder.mul(n, ir.Constant(i64, GROUP))
+        with cgutils.for_range(builder, modes) as loop:
+            flush(xd, x_base, loop.index, MODE_STRIDE, (R_STATE0, R_STATE1))
+        bd = context.make_array(signature.args[4])(context, builder, b_arr).data
+        with cgutils.for_range(builder, nr) as loop:
+            flush(bd, b_base, loop.index, BODY_STRIDE, (B_S0, B_S1))
         return context.get_dummy_value()
 
     return sig, codegen

@@ -31,17 +31,18 @@ from numba import njit
 from ._flags import KERNEL
 from . import string_modal as S
 from .lanes_simd import (BODY_STRIDE, B_S0, B_S1, GROUP, LANES, LF_ALPHA, LF_BR, LF_BRIDGE,
-                         LF_CGAIN, LF_CTL, LF_DIRECT, LF_HALF_FS, LF_KICK, LF_MUD, LF_MUS,
+                         LF_CGAIN, LF_CTL, LF_DIRECT, LF_GAIN_DB, LF_HALF_FS, LF_KICK, LF_MUD, LF_MUS,
                          LF_SOLVE, LF_SLIP, LF_STICK, LF_SWPHI, LF_TGT, LF_V0, LF_VEL, LF_VF,
                          LF_Y, LF_YB, MODE_STRIDE, N_LANE_F, R_A, R_B, R_PHI, R_STATE0, R_W,
-                         body_pass, bow_pass, modal_pass, smooth_pass)
+                         body_pass, bow_pass, flush_pass, modal_pass, smooth_pass)
 
 # --- lane_i: per-chunk integers (lane_f's layout is in lanes_simd) -------------------
 LI_PARITY = 0          # which state row holds the current displacement
 LI_GROUPS = 1          # mode groups the pass runs (GROUP modes each)
 LI_ON = 2              # LI_ON + l: 1 while lane l sounds
 LI_EXP = LI_ON + LANES   # lanes on the exponential friction law (solved by the scalar routine)
-N_LANE_I = LI_EXP + 1
+LI_CLOCK = LI_EXP + 1    # samples the chunk has run: its strings' control ticks fall together
+N_LANE_I = LI_CLOCK + 1
 
 
 def chunk_count(voices: int) -> int:
@@ -119,6 +120,7 @@ def clear_lane(v, lanes, lane_f, body_lanes, ist):
     _zero_modes(c, lane, 0, lanes.shape[1] // MODE_STRIDE, lanes)
     lane_f[c, LF_KICK + lane] = 0.0
     lane_f[c, LF_SLIP + lane] = 0.0
+    lane_f[c, LF_GAIN_DB + lane] = math.nan      # the next tick recomputes the gain target
     for r in range(body_lanes.shape[1] // BODY_STRIDE):
         body_lanes[c, r * BODY_STRIDE + B_S0 * LANES + lane] = 0.0
         body_lanes[c, r * BODY_STRIDE + B_S1 * LANES + lane] = 0.0
@@ -135,26 +137,25 @@ def _flush_kick(c, lane, par, mact, lanes, lane_f):
 
 
 @njit(**KERNEL)
-def _lane_tick(v, c, lane, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl, body_lanes,
-               nvoices):
-    """string_modal._control_tick for one lane: coefficients, gain target, denormals."""
-    pitch = ctl[v, S.K_PITCH]
-    beta = ctl[v, S.K_BETA]
-    par = lane_i[c, LI_PARITY]
-    if (ist[v, S.I_DIRTY] == 1 or abs(pitch - fst[v, S.F_PITCH]) > S.PITCH_EPS
-            or abs(beta - fst[v, S.F_BETA]) > S.BETA_EPS):
-        old_mact = ist[v, S.I_MACT]
-        # The pending kick belongs to the old mode shapes.
-        _flush_kick(c, lane, par, old_mact, lanes, lane_f)
-        S.update_modes(phys[v], coef[v], ist[v], fst[v], pitch, beta)
-        mact = ist[v, S.I_MACT]
-        load_coefficients(c, lane, max(mact, old_mact), coef[v], lanes)
-        _zero_modes(c, lane, mact, old_mact, lanes)      # modes a rising note drops
-        ist[v, S.I_DIRTY] = 0
-        if mact != old_mact:
-            update_groups(c, lanes, lane_i, ist, nvoices)
-    fst[v, S.F_GAIN_TGT] = math.pow(10.0, ctl[v, S.K_GAIN_DB] / 20.0)
-    for j in range(ist[v, S.I_MACT]):
+def _retune(v, c, lane, phys, coef, lanes, lane_i, lane_f, ist, fst, nvoices):
+    """New coefficients for one lane: its pitch or bow position moved, or a new note."""
+    old_mact = ist[v, S.I_MACT]
+    # The pending kick belongs to the old mode shapes.
+    _flush_kick(c, lane, lane_i[c, LI_PARITY], old_mact, lanes, lane_f)
+    S.update_modes(phys[v], coef[v], ist[v], fst[v], lane_f[c, LF_CTL + S.K_PITCH * LANES + lane],
+                   lane_f[c, LF_CTL + S.K_BETA * LANES + lane])
+    mact = ist[v, S.I_MACT]
+    load_coefficients(c, lane, max(mact, old_mact), coef[v], lanes)
+    _zero_modes(c, lane, mact, old_mact, lanes)      # modes a rising note drops
+    ist[v, S.I_DIRTY] = 0
+    if mact != old_mact:
+        update_groups(c, lanes, lane_i, ist, nvoices)
+    _lane_constants(v, c, lane, phys, fst, lane_f)
+
+
+@njit(**KERNEL)
+def _flush_lane(c, lane, mact, lanes, body_lanes):
+    for j in range(mact):
         for r in range(2):
             k = _at(j, R_STATE0 + r, lane)
             if abs(lanes[c, k]) < S.DENORMAL_FLOOR:
@@ -164,6 +165,35 @@ def _lane_tick(v, c, lane, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl, bod
             k = r * BODY_STRIDE + row * LANES + lane
             if abs(body_lanes[c, k]) < S.DENORMAL_FLOOR:
                 body_lanes[c, k] = 0.0
+
+
+@njit(**KERNEL)
+def _chunk_tick(c, every, phys, coef, lanes, lane_i, lane_f, ist, fst, body_lanes, nvoices):
+    """string_modal._control_tick for the chunk's strings: coefficients, gain target,
+    denormals. Every CONTROL_TICK samples of the chunk's clock (``every``) for all its
+    sounding strings, in one call (a call with array arguments costs atomic
+    reference counts: one per chunk, not one per string); a string marked dirty (a
+    new note, a changed parameter) at once.
+    """
+    for lane in range(LANES):
+        v = c * LANES + lane
+        if lane_i[c, LI_ON + lane] == 0 or not (every or ist[v, S.I_DIRTY] == 1):
+            continue
+        pitch = lane_f[c, LF_CTL + S.K_PITCH * LANES + lane]
+        beta = lane_f[c, LF_CTL + S.K_BETA * LANES + lane]
+        if (ist[v, S.I_DIRTY] == 1 or abs(pitch - fst[v, S.F_PITCH]) > S.PITCH_EPS
+                or abs(beta - fst[v, S.F_BETA]) > S.BETA_EPS):
+            _retune(v, c, lane, phys, coef, lanes, lane_i, lane_f, ist, fst, nvoices)
+        # dB -> linear costs a pow: only when the gain moved.
+        db = lane_f[c, LF_CTL + S.K_GAIN_DB * LANES + lane]
+        if db != lane_f[c, LF_GAIN_DB + lane]:
+            fst[v, S.F_GAIN_TGT] = math.pow(10.0, db / 20.0)
+            lane_f[c, LF_GAIN_DB + lane] = db
+        if not every:
+            _flush_lane(c, lane, ist[v, S.I_MACT], lanes, body_lanes)
+    if every:
+        flush_pass(lane_i[c, LI_GROUPS], lanes, c * lanes.shape[1],
+                   body_lanes.shape[1] // BODY_STRIDE, body_lanes, c * body_lanes.shape[1])
 
 
 @njit(**KERNEL)
@@ -269,15 +299,15 @@ def process_chunk(n, start, c, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl,
     for i in range(n):
         o = start + i
         smooth_pass(lane_f, f_off)
+        every = lane_i[c, LI_CLOCK] % S.CONTROL_TICK == 0
+        due = every
         for lane in range(LANES):
-            if lane_i[c, LI_ON + lane] == 0:
-                continue
-            v = base + lane
-            if ist[v, S.I_COUNTER] % S.CONTROL_TICK == 0 or ist[v, S.I_DIRTY] == 1:
-                _sync_controls(v, c, lane, lane_f, ctl)
-                _lane_tick(v, c, lane, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl,
-                           body_lanes, nvoices)
-                _lane_constants(v, c, lane, phys, fst, lane_f)
+            if lane_i[c, LI_ON + lane] == 1 and ist[base + lane, S.I_DIRTY] == 1:
+                due = True
+        if due:
+            _chunk_tick(c, every, phys, coef, lanes, lane_i, lane_f, ist, fst, body_lanes,
+                        nvoices)
+        lane_i[c, LI_CLOCK] += 1
         par = lane_i[c, LI_PARITY]
         modal_pass(lane_i[c, LI_GROUPS], lanes, x_off, par, lane_f, f_off + LF_KICK,
                    f_off + LF_VF)
@@ -310,5 +340,4 @@ def process_chunk(n, start, c, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl,
             peak[v, peak_col] = max(peak[v, peak_col], abs(ob), abs(oy))
             probe_v[v, o] = lane_f[c, LF_VEL + lane]
             probe_stick[v, o] = int(lane_f[c, LF_STICK + lane])
-            ist[v, S.I_COUNTER] += 1
     _leave_chunk(c, lane_i, lane_f, ist, ctl)
