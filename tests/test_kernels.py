@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from engine import params as P
@@ -43,6 +43,7 @@ def slip_roots(law, w, a, mu_s, mu_d, v0):
 @given(law=st.sampled_from(sorted(LAWS)), dv=st.floats(-3, 3), admittance=st.floats(0.2, 2.0),
        force=st.one_of(st.just(0.0), st.floats(1e-9, 10.0)), mu_s=st.floats(0.3, 1.2),
        dmu=st.floats(0.05, 0.6), v0=st.floats(0.02, 0.5), slipping=st.integers(0, 1))
+@example(law=0, dv=0.5, admittance=1.0, force=0.5, mu_s=1.0, dmu=0.6, v0=0.5, slipping=1)
 def test_friction_force_satisfies_the_law(law, dv, admittance, force, mu_s, dmu, v0, slipping):
     mu_d = max(mu_s - dmu, 0.0)
     f, sticking, slip_next = K.friction_force(dv, admittance, force, mu_s, mu_d, v0, law,
