@@ -12,8 +12,22 @@ those would need the GIL in a real-time callback (shared/REALTIME.md).
 
 import os
 
+from numba.extending import register_jitable
+
 STRICT_MATH = os.environ.get("UNDERTONE_STRICT_MATH", "") not in ("", "0")
 
 FASTMATH = False if STRICT_MATH else {"reassoc", "contract"}
 
 KERNEL = dict(cache=True, nogil=True, error_model="numpy", fastmath=FASTMATH)
+
+
+def helper(fn):
+    """A kernel's part, compiled into each kernel that calls it (same flags as KERNEL).
+
+    Not an entry point: no Python wrapper and no cache files of its own (its code is
+    cached inside its callers), and one compilation for int64 arguments where a
+    plain njit function would be compiled again for every integer constant a
+    caller passes (numba types constants as literals): that and the wrappers were
+    half of the cold start. Called from Python it runs as plain Python.
+    """
+    return register_jitable(nogil=True, error_model="numpy", fastmath=FASTMATH)(fn)

@@ -16,7 +16,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ._flags import KERNEL
+from ._flags import KERNEL, helper
 from . import string_lanes as SL
 from . import string_modal as S
 
@@ -95,7 +95,7 @@ BRIGHT_BETA_FAR = 0.25     # brightness 0: the bow this far from the bridge (bet
 BRIGHT_BETA_NEAR = 0.03    # brightness 1: this close
 
 
-@njit(**KERNEL)
+@helper
 def effective(v, pid, vinfo, vparam, chparam, gparam):
     """A parameter's value for voice v: note scope, else channel scope, else global."""
     val = vparam[v, pid]
@@ -109,7 +109,7 @@ def effective(v, pid, vinfo, vparam, chparam, gparam):
     return gparam[pid]
 
 
-@njit(**KERNEL)
+@helper
 def compose(v, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax):
     """Kernel control targets of voice v from its note, its expressions and the parameters."""
     held = vinfo[v, V_STATE] == HELD
@@ -144,7 +144,7 @@ def compose(v, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax):
         tgt[v, c] = min(max(tgt[v, c], pmin[c]), pmax[c])
 
 
-@njit(**KERNEL)
+@helper
 def find_note(note_id, channel, key, vinfo, want_state):
     """Voice holding the note (by id when given, else channel + key), or -1."""
     for v in range(vinfo.shape[0]):
@@ -161,7 +161,7 @@ def find_note(note_id, channel, key, vinfo, want_state):
 OPEN_CHUNK_SEMITONES = 3.0   # a free voice in an empty chunk counts as a chunk this far off
 
 
-@njit(**KERNEL)
+@helper
 def _chunk_fit(key, vinfo, nvoices):
     """The idle voice whose chunk of LANES strings sounds nearest to ``key``, or -1.
 
@@ -190,7 +190,7 @@ def _chunk_fit(key, vinfo, nvoices):
     return best
 
 
-@njit(**KERNEL)
+@helper
 def allocate_poly(key, vinfo, nvoices):
     """An idle voice (in the chunk that fits ``key``), else the oldest released, else
     the oldest held."""
@@ -208,7 +208,7 @@ def allocate_poly(key, vinfo, nvoices):
     return 0
 
 
-@njit(**KERNEL)
+@helper
 def allocate_string(key, now, vinfo, vflt, efl, nstrings):
     """The string a violinist would use for ``key``.
 
@@ -252,7 +252,7 @@ def allocate_string(key, now, vinfo, vflt, efl, nstrings):
     return alt if alt >= 0 else best
 
 
-@njit(**KERNEL)
+@helper
 def start_note(v, ev, now, vinfo, vflt, vparam, eng):
     was = vinfo[v, V_STATE]
     eng[E_SERIAL] += 1
@@ -278,7 +278,7 @@ def silence_voice(v, vinfo, lanes, lane_f, body_lanes, ist, ctl):
     ist[v, S.I_DIRTY] = 1
 
 
-@njit(**KERNEL)
+@helper
 def apply_event(ev, now, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax,
                 lanes, lane_f, body_lanes, ist, ctl):
     kind = int(ev[EV_KIND])
@@ -348,7 +348,7 @@ def apply_event(ev, now, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pm
             compose(v, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax)
 
 
-@njit(**KERNEL)
+@helper
 def sort_events(events, n, order):
     """Stable insertion sort of event indices by offset (n is small; no allocation)."""
     for i in range(n):
@@ -360,7 +360,7 @@ def sort_events(events, n, order):
             j -= 1
 
 
-@njit(**KERNEL)
+@helper
 def run_voices(start, n, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl, tgt, alpha,
                body_lanes, body_scale, bridge_scale, vinfo, vflt, eng, mix_body, mix_bridge,
                probe_v, probe_stick):

@@ -28,7 +28,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ._flags import KERNEL
+from ._flags import KERNEL, helper
 from . import string_modal as S
 from .lanes_simd import (BODY_STRIDE, B_S0, B_S1, GROUP, LANES, LF_ALPHA, LF_BR, LF_BRIDGE,
                          LF_CGAIN, LF_CTL, LF_DIRECT, LF_GAIN_DB, LF_HALF_FS, LF_KICK, LF_MUD, LF_MUS,
@@ -65,7 +65,7 @@ def padded_modes(modes: int) -> int:
     return max(GROUP, (modes + GROUP - 1) // GROUP * GROUP)
 
 
-@njit(**KERNEL)
+@helper
 def _at(j, row, lane):
     return j * MODE_STRIDE + row * LANES + lane
 
@@ -105,7 +105,7 @@ def update_groups(c, lanes, lane_i, ist, nvoices):
     lane_i[c, LI_GROUPS] = min(groups, lanes.shape[1] // (GROUP * MODE_STRIDE))
 
 
-@njit(**KERNEL)
+@helper
 def _zero_modes(c, lane, lo, hi, lanes):
     for j in range(lo, hi):
         lanes[c, _at(j, R_STATE0, lane)] = 0.0
@@ -127,7 +127,7 @@ def clear_lane(v, lanes, lane_f, body_lanes, ist):
     ist[v, S.I_SLIPPING] = 0
 
 
-@njit(**KERNEL)
+@helper
 def _flush_kick(c, lane, par, mact, lanes, lane_f):
     g = lane_f[c, LF_KICK + lane]
     if g != 0.0:
@@ -136,7 +136,7 @@ def _flush_kick(c, lane, par, mact, lanes, lane_f):
         lane_f[c, LF_KICK + lane] = 0.0
 
 
-@njit(**KERNEL)
+@helper
 def _retune(v, c, lane, phys, coef, lanes, lane_i, lane_f, ist, fst, nvoices):
     """New coefficients for one lane: its pitch or bow position moved, or a new note."""
     old_mact = ist[v, S.I_MACT]
@@ -153,7 +153,7 @@ def _retune(v, c, lane, phys, coef, lanes, lane_i, lane_f, ist, fst, nvoices):
     _lane_constants(v, c, lane, phys, fst, lane_f)
 
 
-@njit(**KERNEL)
+@helper
 def _flush_lane(c, lane, mact, lanes, body_lanes):
     for j in range(mact):
         for r in range(2):
@@ -167,7 +167,7 @@ def _flush_lane(c, lane, mact, lanes, body_lanes):
                 body_lanes[c, k] = 0.0
 
 
-@njit(**KERNEL)
+@helper
 def _chunk_tick(c, every, phys, coef, lanes, lane_i, lane_f, ist, fst, body_lanes, nvoices):
     """string_modal._control_tick for the chunk's strings: coefficients, gain target,
     denormals. Every CONTROL_TICK samples of the chunk's clock (``every``) for all its
@@ -196,7 +196,7 @@ def _chunk_tick(c, every, phys, coef, lanes, lane_i, lane_f, ist, fst, body_lane
                    body_lanes.shape[1] // BODY_STRIDE, body_lanes, c * body_lanes.shape[1])
 
 
-@njit(**KERNEL)
+@helper
 def _lane_constants(v, c, lane, phys, fst, lane_f):
     """The per-string values the bow pass reads, into the chunk's lane (after a tick)."""
     lane_f[c, LF_Y + lane] = fst[v, S.F_Y]
@@ -208,7 +208,7 @@ def _lane_constants(v, c, lane, phys, fst, lane_f):
     lane_f[c, LF_V0 + lane] = phys[v, S.P_V0]
 
 
-@njit(**KERNEL)
+@helper
 def _enter_chunk(c, phys, lane_i, lane_f, ist, fst, ctl, alpha, tgt, nvoices):
     """Copy the chunk's per-string controls and constants into its lanes (structure
     of arrays, so smoothing and the bow run 8-wide); count exponential-law lanes."""
@@ -233,13 +233,13 @@ def _enter_chunk(c, phys, lane_i, lane_f, ist, fst, ctl, alpha, tgt, nvoices):
     lane_i[c, LI_EXP] = n_exp
 
 
-@njit(**KERNEL)
+@helper
 def _sync_controls(v, c, lane, lane_f, ctl):
     for k in range(S.N_CTL):
         ctl[v, k] = lane_f[c, LF_CTL + k * LANES + lane]
 
 
-@njit(**KERNEL)
+@helper
 def _leave_chunk(c, lane_i, lane_f, ist, ctl):
     for lane in range(LANES):
         if lane_i[c, LI_ON + lane] == 1:
@@ -248,7 +248,7 @@ def _leave_chunk(c, lane_i, lane_f, ist, ctl):
             ist[v, S.I_SLIPPING] = int(lane_f[c, LF_SLIP + lane])
 
 
-@njit(**KERNEL)
+@helper
 def _exponential_lanes(c, phys, lane_i, lane_f):
     """The scalar friction solve for lanes on the exponential law (the bow pass does
     the hyperbolic law only), overwriting what the bow pass wrote for them."""
@@ -263,7 +263,7 @@ def _exponential_lanes(c, phys, lane_i, lane_f):
         f_str, sticking, slipping = S.friction_force(
             vfree - lane_f[c, LF_CTL + S.K_SPEED * LANES + lane], y, force,
             lane_f[c, LF_MUS + lane], lane_f[c, LF_MUD + lane], lane_f[c, LF_V0 + lane],
-            S.LAW_EXPONENTIAL, int(lane_f[c, LF_SLIP + lane]))
+            int(phys[v, S.P_LAW]), int(lane_f[c, LF_SLIP + lane]))
         g = lane_f[c, LF_CGAIN + lane] * f_str
         lane_f[c, LF_KICK + lane] = g
         lane_f[c, LF_BRIDGE + lane] = lane_f[c, LF_BR + lane] + g * lane_f[c, LF_SWPHI + lane]
@@ -272,7 +272,7 @@ def _exponential_lanes(c, phys, lane_i, lane_f):
         lane_f[c, LF_SLIP + lane] = float(slipping)
 
 
-@njit(**KERNEL)
+@helper
 def process_chunk(n, start, c, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl, alpha, tgt,
                   body_lanes, body_scale, bridge_scale, mix_body, mix_bridge,
                   probe_v, probe_stick, peak, peak_col, nvoices):
