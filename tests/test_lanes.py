@@ -52,13 +52,16 @@ def _set_law(phys, law):
     phys[S.P_LAW] = law
 
 
-@pytest.fixture(scope="module", params=["hyperbolic", "mixed laws"])
+@pytest.fixture(scope="module", params=["hyperbolic", "mixed laws", "limiter"])
 def paired_runs(request):
     """Both kernels through the same 0.32 s. "mixed laws": every other string on the
     exponential friction law, which the lanes kernel solves apart from the 8-wide
-    hyperbolic bow pass."""
+    hyperbolic bow pass. "limiter": +12 dB output gain, so strings go past the soft
+    limiter's knee, which the lanes kernel leaves to scalar code."""
     mixed = request.param == "mixed laws"
     eng = _engine()
+    if request.param == "limiter":
+        eng.set_param("output_gain_db", 12.0)
     if mixed:
         for v in range(1, VOICES, 2):
             _set_law(eng.phys[v], S.LAW_EXPONENTIAL)
@@ -68,9 +71,12 @@ def paired_runs(request):
     n_blocks = 240                                  # 0.32 s
     vel = np.zeros((2, VOICES, n_blocks * BLOCK))
     stick = np.zeros((2, VOICES, n_blocks * BLOCK), dtype=np.uint8)
-    mix = np.zeros((2, n_blocks * BLOCK))
+    mix = np.zeros((2, 2, n_blocks * BLOCK))         # [lanes, single][body, bridge][sample]
+    peak = np.zeros(VOICES)                          # each string's largest |output|
+    gain0 = eng.fst[:VOICES, S.F_GAIN].copy()        # the engine's gain glides from here
     for b in range(n_blocks):
         eng.process(out, _block_events(b))
+        peak = np.maximum(peak, eng.vflt[:VOICES, EB.VF_PEAK])
         sl = slice(b * BLOCK, (b + 1) * BLOCK)
         if b == 0:
             for v in range(VOICES):
@@ -81,8 +87,9 @@ def paired_runs(request):
                 start = eng.tgt[v].copy()
                 start[EB.P_CONTACT] = 0.0           # a note starts with the bow landing
                 s.set_controls(start)
+                s.fst[S.F_GAIN] = gain0[v]
                 singles.append(s)
-        total = np.zeros(BLOCK)
+        total = np.zeros((2, BLOCK))
         for v, s in enumerate(singles):
             s.targets[:BLOCK] = eng.tgt[v]
             s.process(BLOCK)
@@ -90,14 +97,16 @@ def paired_runs(request):
             vel[1, v, sl] = s.probe_v[:BLOCK]
             stick[0, v, sl] = eng.probe_stick[v, :BLOCK]
             stick[1, v, sl] = s.probe_stick[:BLOCK]
-            total += s.out_body[:BLOCK]
-        mix[0, sl] = eng.mix_body[:BLOCK]
-        mix[1, sl] = total
-    return eng, vel, stick, mix
+            total[0] += s.out_body[:BLOCK]
+            total[1] += s.out_bridge[:BLOCK]
+        mix[0, 0, sl] = eng.mix_body[:BLOCK]
+        mix[0, 1, sl] = eng.mix_bridge[:BLOCK]
+        mix[1, :, sl] = total
+    return eng, vel, stick, mix, peak
 
 
 def test_every_string_sounds_and_moves(paired_runs):
-    eng, vel, stick, _ = paired_runs
+    eng, vel, stick, _, _ = paired_runs
     assert eng.sounding_voices() == VOICES
     late = vel[0, :, -4800:]
     assert np.all(np.sqrt(np.mean(late ** 2, axis=1)) > 0.05)     # m/s: every string bowed
@@ -105,19 +114,21 @@ def test_every_string_sounds_and_moves(paired_runs):
 
 
 def test_bow_point_velocity_matches_the_single_string_kernel(paired_runs):
-    _, vel, _, _ = paired_runs
+    _, vel, _, _, _ = paired_runs
     err = np.max(np.abs(vel[0] - vel[1]), axis=1)
     assert np.all(err < 1e-9), err                                  # m/s
 
 
 def test_stick_slip_sequence_is_identical(paired_runs):
-    _, _, stick, _ = paired_runs
+    _, _, stick, _, _ = paired_runs
     assert np.array_equal(stick[0], stick[1])
 
 
 def test_mixed_output_matches_the_sum_of_single_strings(paired_runs):
-    _, _, _, mix = paired_runs
-    assert np.max(np.abs(mix[0])) > 0.05
+    eng, _, _, mix, peak = paired_runs
+    assert np.all(np.max(np.abs(mix[0]), axis=1) > 0.05)          # body and bridge outputs
+    if eng.params()["output_gain_db"] > 0:
+        assert np.sum(peak > S.LIMIT_KNEE) >= 3        # strings past the limiter's knee
     assert np.max(np.abs(mix[0] - mix[1])) < 1e-9
 
 

@@ -52,8 +52,13 @@ MODE_STRIDE = ROWS * LANES   # float64 values per mode
  LF_V0,
  LF_CGAIN,     # the force gain and the bridge weight of the bow-point shape
  LF_SWPHI,
- LF_GAIN_DB) = (k * LANES for k in range(18))   # the output gain (dB) F_GAIN_TGT was made for
-LF_CTL = 18 * LANES                   # + k * LANES: smoothed control k (string_modal K_*)
+ LF_GAIN_DB,   # the output gain (dB) F_GAIN_TGT was made for
+ LF_ON,        # 1.0 while the lane's string sounds
+ LF_GAIN,      # smoothed linear output gain (string_modal F_GAIN) and its target
+ LF_GAIN_TGT,
+ LF_PEAK,      # largest |output| this block
+ LF_MIX) = (k * LANES for k in range(23))   # [0] bridge, [1] body: the chunk's output sums
+LF_CTL = 23 * LANES                   # + k * LANES: smoothed control k (string_modal K_*)
 LF_TGT = LF_CTL + S.N_CTL * LANES     # + k * LANES: its target
 LF_ALPHA = LF_TGT + S.N_CTL * LANES   # + k * LANES: its smoothing coefficient
 N_LANE_F = LF_ALPHA + S.N_CTL * LANES
@@ -329,5 +334,86 @@ def flush_pass(typingctx, n_groups, lanes, x_off, n_res, body_lanes, b_off):
         with cgutils.for_range(builder, nr) as loop:
             flush(bd, b_base, loop.index, BODY_STRIDE, (B_S0, B_S1))
         return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def output_pass(typingctx, lane_f, f_off, bridge_scale, body_scale):
+    """Gain, output and peak of a chunk's strings for one sample, 8-wide.
+
+    For each sounding lane: gain += GAIN_ALPHA (target - gain); the bridge and
+    body outputs gain * scale * signal; their sums over the lanes go to
+    ``LF_MIX`` and ``LF_MIX + 1``, and the lane's peak rises. Returns 1 and
+    changes nothing when a sounding lane needs the scalar path: an output above
+    the soft limiter's knee (tanh), or a broken state (|bridge| or |body output|
+    not below STATE_LIMIT, NaN included); else 0.
+    """
+    sig = types.int64(lane_f, f_off, bridge_scale, body_scale)
+
+    def codegen(context, builder, signature, args):
+        f_arr, off, bscale, yscale = args
+        i64 = ir.IntType(64)
+        vec, _, at = _vector_tools(builder)
+        fd = context.make_array(signature.args[0])(context, builder, f_arr).data
+        fabs_fn = cgutils.get_or_insert_function(
+            builder.module, ir.FunctionType(vec, [vec]), f"llvm.fabs.v{LANES}f64")
+        mask_t = ir.VectorType(ir.IntType(1), LANES)
+        or_fn = cgutils.get_or_insert_function(
+            builder.module, ir.FunctionType(ir.IntType(1), [mask_t]),
+            f"llvm.vector.reduce.or.v{LANES}i1")
+        add_fn = cgutils.get_or_insert_function(
+            builder.module, ir.FunctionType(ir.DoubleType(), [ir.DoubleType(), vec]),
+            f"llvm.vector.reduce.fadd.v{LANES}f64")
+
+        def ptr(col):
+            return at(fd, builder.add(off, ir.Constant(i64, col)))
+
+        def load(col):
+            return builder.load(ptr(col), align=8)
+
+        def splat_of(x):
+            v = ir.Constant(vec, ir.Undefined)
+            for k in range(LANES):
+                v = builder.insert_element(v, x, ir.Constant(ir.IntType(32), k))
+            return v
+
+        def splat(x):
+            return ir.Constant(vec, [x] * LANES)
+
+        fmul, fadd, fsub, sel = builder.fmul, builder.fadd, builder.fsub, builder.select
+        zero = splat(0.0)
+        on = builder.fcmp_ordered("<", zero, load(LF_ON))
+        bridge, yb = load(LF_BRIDGE), load(LF_YB)
+        gain = load(LF_GAIN)
+        gain = fadd(gain, fmul(splat(S.GAIN_ALPHA), fsub(load(LF_GAIN_TGT), gain)))
+        ob = fmul(fmul(gain, splat_of(bscale)), bridge)
+        oy = fmul(fmul(gain, splat_of(yscale)), yb)
+        aob = builder.call(fabs_fn, [ob])
+        aoy = builder.call(fabs_fn, [oy])
+        limit = splat(S.STATE_LIMIT)
+        knee = splat(S.LIMIT_KNEE)
+        healthy = builder.and_(
+            builder.and_(builder.fcmp_ordered("<", builder.call(fabs_fn, [bridge]), limit),
+                         builder.fcmp_ordered("<", builder.call(fabs_fn, [yb]), limit)),
+            builder.and_(builder.fcmp_ordered("<=", aob, knee),
+                         builder.fcmp_ordered("<=", aoy, knee)))
+        scalar = builder.call(or_fn, [builder.and_(on, builder.not_(healthy))])
+        with builder.if_else(scalar) as (then, otherwise):
+            with then:
+                pass
+            with otherwise:
+                builder.store(sel(on, gain, load(LF_GAIN)), ptr(LF_GAIN), align=8)
+                peak = load(LF_PEAK)
+                big = sel(builder.fcmp_ordered(">", aob, aoy), aob, aoy)
+                builder.store(sel(builder.and_(on, builder.fcmp_ordered(">", big, peak)),
+                                  big, peak), ptr(LF_PEAK), align=8)
+                mix = builder.bitcast(builder.gep(fd, [builder.add(off, ir.Constant(i64, LF_MIX))]),
+                                      ir.DoubleType().as_pointer())
+                sb = builder.call(add_fn, [ir.Constant(ir.DoubleType(), 0.0), sel(on, ob, zero)])
+                sy = builder.call(add_fn, [ir.Constant(ir.DoubleType(), 0.0), sel(on, oy, zero)])
+                builder.store(sb, mix)
+                builder.store(sy, builder.gep(mix, [ir.Constant(i64, 1)]))
+        return builder.zext(scalar, i64)
 
     return sig, codegen

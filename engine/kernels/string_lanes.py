@@ -31,10 +31,12 @@ from numba import njit
 from ._flags import KERNEL, helper
 from . import string_modal as S
 from .lanes_simd import (BODY_STRIDE, B_S0, B_S1, GROUP, LANES, LF_ALPHA, LF_BR, LF_BRIDGE,
-                         LF_CGAIN, LF_CTL, LF_DIRECT, LF_GAIN_DB, LF_HALF_FS, LF_KICK, LF_MUD, LF_MUS,
+                         LF_CGAIN, LF_CTL, LF_DIRECT, LF_GAIN, LF_GAIN_DB, LF_GAIN_TGT,
+                         LF_HALF_FS, LF_MIX, LF_ON, LF_PEAK, LF_KICK, LF_MUD, LF_MUS,
                          LF_SOLVE, LF_SLIP, LF_STICK, LF_SWPHI, LF_TGT, LF_V0, LF_VEL, LF_VF,
                          LF_Y, LF_YB, MODE_STRIDE, N_LANE_F, R_A, R_B, R_PHI, R_STATE0, R_W,
-                         body_pass, bow_pass, flush_pass, modal_pass, smooth_pass)
+                         body_pass, bow_pass, flush_pass, modal_pass, output_pass,
+                         smooth_pass)
 
 # --- lane_i: per-chunk integers (lane_f's layout is in lanes_simd) -------------------
 LI_PARITY = 0          # which state row holds the current displacement
@@ -42,7 +44,8 @@ LI_GROUPS = 1          # mode groups the pass runs (GROUP modes each)
 LI_ON = 2              # LI_ON + l: 1 while lane l sounds
 LI_EXP = LI_ON + LANES   # lanes on the exponential friction law (solved by the scalar routine)
 LI_CLOCK = LI_EXP + 1    # samples the chunk has run: its strings' control ticks fall together
-N_LANE_I = LI_CLOCK + 1
+LI_DIRTY = LI_CLOCK + 1  # 1 while a sounding lane waits for its coefficients (I_DIRTY)
+N_LANE_I = LI_DIRTY + 1
 
 
 def chunk_count(voices: int) -> int:
@@ -188,9 +191,11 @@ def _chunk_tick(c, every, phys, coef, lanes, lane_i, lane_f, ist, fst, body_lane
         db = lane_f[c, LF_CTL + S.K_GAIN_DB * LANES + lane]
         if db != lane_f[c, LF_GAIN_DB + lane]:
             fst[v, S.F_GAIN_TGT] = math.pow(10.0, db / 20.0)
+            lane_f[c, LF_GAIN_TGT + lane] = fst[v, S.F_GAIN_TGT]
             lane_f[c, LF_GAIN_DB + lane] = db
         if not every:
             _flush_lane(c, lane, ist[v, S.I_MACT], lanes, body_lanes)
+    lane_i[c, LI_DIRTY] = 0
     if every:
         flush_pass(lane_i[c, LI_GROUPS], lanes, c * lanes.shape[1],
                    body_lanes.shape[1] // BODY_STRIDE, body_lanes, c * body_lanes.shape[1])
@@ -209,14 +214,17 @@ def _lane_constants(v, c, lane, phys, fst, lane_f):
 
 
 @helper
-def _enter_chunk(c, phys, lane_i, lane_f, ist, fst, ctl, alpha, tgt, nvoices):
-    """Copy the chunk's per-string controls and constants into its lanes (structure
-    of arrays, so smoothing and the bow run 8-wide); count exponential-law lanes."""
+def _enter_chunk(c, phys, lane_i, lane_f, ist, fst, ctl, alpha, tgt, peak, peak_col, nvoices):
+    """Copy the chunk's per-string controls, constants, gains and peaks into its lanes
+    (structure of arrays, so the per-sample work runs 8-wide); count
+    exponential-law lanes and note whether a sounding lane is dirty."""
     n_exp = 0
+    dirty = 0
     for lane in range(LANES):
         v = c * LANES + lane
         on = lane_i[c, LI_ON + lane]
         lane_f[c, LF_SOLVE + lane] = 0.0
+        lane_f[c, LF_ON + lane] = float(on)
         if v >= nvoices:
             continue
         for k in range(S.N_CTL):
@@ -225,12 +233,18 @@ def _enter_chunk(c, phys, lane_i, lane_f, ist, fst, ctl, alpha, tgt, nvoices):
             lane_f[c, LF_ALPHA + k * LANES + lane] = alpha[k]
         _lane_constants(v, c, lane, phys, fst, lane_f)
         lane_f[c, LF_SLIP + lane] = float(ist[v, S.I_SLIPPING])
+        lane_f[c, LF_GAIN + lane] = fst[v, S.F_GAIN]
+        lane_f[c, LF_GAIN_TGT + lane] = fst[v, S.F_GAIN_TGT]
+        lane_f[c, LF_PEAK + lane] = peak[v, peak_col]
         if on == 1:
+            if ist[v, S.I_DIRTY] == 1:
+                dirty = 1
             if int(phys[v, S.P_LAW]) == S.LAW_EXPONENTIAL:
                 n_exp += 1
             else:
                 lane_f[c, LF_SOLVE + lane] = 1.0
     lane_i[c, LI_EXP] = n_exp
+    lane_i[c, LI_DIRTY] = dirty
 
 
 @helper
@@ -240,12 +254,42 @@ def _sync_controls(v, c, lane, lane_f, ctl):
 
 
 @helper
-def _leave_chunk(c, lane_i, lane_f, ist, ctl):
+def _leave_chunk(c, lane_i, lane_f, ist, fst, ctl, peak, peak_col):
     for lane in range(LANES):
         if lane_i[c, LI_ON + lane] == 1:
             v = c * LANES + lane
             _sync_controls(v, c, lane, lane_f, ctl)
             ist[v, S.I_SLIPPING] = int(lane_f[c, LF_SLIP + lane])
+            fst[v, S.F_GAIN] = lane_f[c, LF_GAIN + lane]
+            peak[v, peak_col] = lane_f[c, LF_PEAK + lane]
+
+
+@helper
+def _output_lanes(c, o, lanes, lane_i, lane_f, body_lanes, ist, bridge_scale, body_scale,
+                  mix_body, mix_bridge):
+    """The output of one sample lane by lane: what output_pass leaves to scalar code
+    (the soft limiter above its knee, a broken state)."""
+    for lane in range(LANES):
+        if lane_i[c, LI_ON + lane] == 0:
+            continue
+        v = c * LANES + lane
+        bridge = lane_f[c, LF_BRIDGE + lane]
+        yb = lane_f[c, LF_YB + lane]
+        if not (abs(bridge) < S.STATE_LIMIT and abs(yb) < S.STATE_LIMIT):
+            # Never let a broken state reach the output (kernels clamp, never raise).
+            clear_lane(v, lanes, lane_f, body_lanes, ist)
+            ist[v, S.I_RESETS] += 1
+            bridge = 0.0
+            yb = 0.0
+            lane_f[c, LF_VEL + lane] = lane_f[c, LF_CTL + S.K_SPEED * LANES + lane]
+        g = lane_f[c, LF_GAIN + lane]
+        gain = g + S.GAIN_ALPHA * (lane_f[c, LF_GAIN_TGT + lane] - g)
+        lane_f[c, LF_GAIN + lane] = gain
+        ob = S.soft_limit(gain * bridge_scale * bridge)
+        oy = S.soft_limit(gain * body_scale * yb)
+        mix_bridge[o] += ob
+        mix_body[o] += oy
+        lane_f[c, LF_PEAK + lane] = max(lane_f[c, LF_PEAK + lane], abs(ob), abs(oy))
 
 
 @helper
@@ -283,28 +327,25 @@ def process_chunk(n, start, c, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl,
     its probes at ``start .. start + n - 1``; ``peak[v, peak_col]`` rises to the
     string's largest |output|. Controls move toward ``tgt[v]``.
 
-    The controls, friction constants and stick/slip states live in the chunk's
-    lanes of ``lane_f`` while the chunk runs (``_enter_chunk``; written back to
-    ``ctl`` and ``ist`` at the end and before each control tick). The remaining
-    per-string work is written out here rather than called: passing an array to
-    a compiled call (or to a numba-inlined one) costs two atomic reference-count
-    updates per array, which was 3/4 of the time.
+    While the chunk runs, its strings' controls, friction constants, stick/slip
+    states, gains and peaks live in its lanes of ``lane_f`` (``_enter_chunk``,
+    written back by ``_leave_chunk``), so every step of a sample is an 8-wide
+    pass; scalar code runs only for what is rare (a control tick, the
+    exponential law, the limiter above its knee, a broken state). No per-string
+    call per sample: passing an array to a compiled call costs two atomic
+    reference-count updates per array.
     """
     base = c * LANES
     x_off = c * lanes.shape[1]
     f_off = c * lane_f.shape[1]
     b_off = c * body_lanes.shape[1]
     n_res = body_lanes.shape[1] // BODY_STRIDE
-    _enter_chunk(c, phys, lane_i, lane_f, ist, fst, ctl, alpha, tgt, nvoices)
+    _enter_chunk(c, phys, lane_i, lane_f, ist, fst, ctl, alpha, tgt, peak, peak_col, nvoices)
     for i in range(n):
         o = start + i
         smooth_pass(lane_f, f_off)
         every = lane_i[c, LI_CLOCK] % S.CONTROL_TICK == 0
-        due = every
-        for lane in range(LANES):
-            if lane_i[c, LI_ON + lane] == 1 and ist[base + lane, S.I_DIRTY] == 1:
-                due = True
-        if due:
+        if every or lane_i[c, LI_DIRTY] == 1:
             _chunk_tick(c, every, phys, coef, lanes, lane_i, lane_f, ist, fst, body_lanes,
                         nvoices)
         lane_i[c, LI_CLOCK] += 1
@@ -318,26 +359,14 @@ def process_chunk(n, start, c, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl,
             _exponential_lanes(c, phys, lane_i, lane_f)
         body_pass(n_res, body_lanes, b_off, lane_f, f_off + LF_BRIDGE, f_off + LF_DIRECT,
                   f_off + LF_YB)
+        if output_pass(lane_f, f_off, bridge_scale, body_scale) == 0:
+            mix_bridge[o] += lane_f[c, LF_MIX]
+            mix_body[o] += lane_f[c, LF_MIX + 1]
+        else:
+            _output_lanes(c, o, lanes, lane_i, lane_f, body_lanes, ist, bridge_scale,
+                          body_scale, mix_body, mix_bridge)
         for lane in range(LANES):
-            if lane_i[c, LI_ON + lane] == 0:
-                continue
-            v = base + lane
-            bridge = lane_f[c, LF_BRIDGE + lane]
-            yb = lane_f[c, LF_YB + lane]
-            if not (abs(bridge) < S.STATE_LIMIT and abs(yb) < S.STATE_LIMIT):
-                # Never let a broken state reach the output (kernels clamp, never raise).
-                clear_lane(v, lanes, lane_f, body_lanes, ist)
-                ist[v, S.I_RESETS] += 1
-                bridge = 0.0
-                yb = 0.0
-                lane_f[c, LF_VEL + lane] = lane_f[c, LF_CTL + S.K_SPEED * LANES + lane]
-            gain = fst[v, S.F_GAIN] + S.GAIN_ALPHA * (fst[v, S.F_GAIN_TGT] - fst[v, S.F_GAIN])
-            fst[v, S.F_GAIN] = gain
-            ob = S.soft_limit(gain * bridge_scale * bridge)
-            oy = S.soft_limit(gain * body_scale * yb)
-            mix_bridge[o] += ob
-            mix_body[o] += oy
-            peak[v, peak_col] = max(peak[v, peak_col], abs(ob), abs(oy))
-            probe_v[v, o] = lane_f[c, LF_VEL + lane]
-            probe_stick[v, o] = int(lane_f[c, LF_STICK + lane])
-    _leave_chunk(c, lane_i, lane_f, ist, ctl)
+            if lane_i[c, LI_ON + lane] == 1:
+                probe_v[base + lane, o] = lane_f[c, LF_VEL + lane]
+                probe_stick[base + lane, o] = int(lane_f[c, LF_STICK + lane])
+    _leave_chunk(c, lane_i, lane_f, ist, fst, ctl, peak, peak_col)
