@@ -97,13 +97,14 @@ def _sweep() -> list:
 def _ceilings(blocks, quick) -> list:
     rows = []
     for block in blocks:
-        r = B.polyphony_ceiling(block, seconds=0.5 if quick else 1.5)
+        r = B.polyphony_ceiling(block, seconds=0.5 if quick else 1.5, repeats=3)
         m = r.get("measured", {})
         rows.append({"block": block, "ceiling": r["ceiling"], "measured": m,
                      "tried": sorted(r["tried"])})
+        spread = ", ".join(f"{x:.0f}" for x in m.get("p99_us_runs", []))
         _say(f"ceiling     {block:4d} frames: {r['ceiling']} voices with p99 "
-             f"{m.get('p99_us', 0):.0f} us < {100 * B.CEILING_FRACTION:.0f}% of "
-             f"{m.get('period_us', 0):.0f} us")
+             f"{m.get('p99_us', 0):.0f} us (median of runs: {spread}) < "
+             f"{100 * B.CEILING_FRACTION:.0f}% of {m.get('period_us', 0):.0f} us")
     return rows
 
 
@@ -151,11 +152,14 @@ def markdown(report: dict) -> str:
                        f"{r['p50_us']:.1f} | {r['p99_us']:.1f} | {r['max_us']:.1f} | "
                        f"{100 * r['p99_fraction']:.0f}% |")
     out += ["", f"## Polyphony ceiling (p99 under {100 * B.CEILING_FRACTION:.0f}% of the period, "
-                "one core)", "", "| frames | voices | p99 (us) | period (us) |", "|---|---|---|---|"]
+                "one core; p99: the median of the runs' p99)", "",
+            "| frames | voices | p50 (us) | p99 (us) | [p99 of each run] | period (us) |",
+            "|---|---|---|---|---|---|"]
     for r in report["ceilings"]:
         mm = r["measured"]
-        out.append(f"| {r['block']} | {r['ceiling']} | {mm.get('p99_us', 0):.0f} | "
-                   f"{mm.get('period_us', 0):.0f} |")
+        runs = ", ".join(f"{x:.0f}" for x in mm.get("p99_us_runs", []))
+        out.append(f"| {r['block']} | {r['ceiling']} | {mm.get('p50_us', 0):.0f} | "
+                   f"{mm.get('p99_us', 0):.0f} | [{runs}] | {mm.get('period_us', 0):.0f} |")
     w = report["warm_start"]
     out += ["", "## Start-up (fresh process to the first processed block)", "",
             f"- warm (numba cache filled): {w['seconds']:.2f} s (median of {w['repeats']}, "
@@ -169,9 +173,4 @@ def markdown(report: dict) -> str:
         for mm in report["memory"]:
             out.append(f"| {mm['instrument']} | {mm['voices']} | {mm['bytes'] / 1024:.1f} | "
                        f"{mm['bytes_per_voice'] / 1024:.1f} |")
-    if "latency" in report:
-        out += ["", "## MIDI-to-audio latency through JACK", "", "| frames | latency (frames) | "
-                "latency (ms) | spread (frames) |", "|---|---|---|---|"]
-        for r in report["latency"]:
-            out.append(f"| {r['block']} | {r['frames']} | {r['ms']:.2f} | {r['spread']} |")
     return "\n".join(out) + "\n"

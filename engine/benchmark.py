@@ -119,18 +119,37 @@ def block_times(voices: int, block: int, *, seconds: float = 1.0,
             "sounding": eng.sounding_voices()}
 
 
-def polyphony_ceiling(block: int, *, seconds: float = 1.0, limit: int = 512,
+def _repeated_block_times(voices: int, block: int, *, seconds: float, repeats: int,
+                          sample_rate_hz: float) -> dict:
+    """block_times ``repeats`` times on one engine: medians, with each run's p99 kept."""
+    eng = poly_engine(voices, block, sample_rate_hz)
+    runs = [block_times(voices, block, seconds=seconds, sample_rate_hz=sample_rate_hz,
+                        engine=eng) for _ in range(repeats)]
+    med = dict(runs[0])
+    for key in ("p50_us", "p99_us", "max_us", "p99_fraction"):
+        med[key] = statistics.median(r[key] for r in runs)
+    med["blocks"] = sum(r["blocks"] for r in runs)
+    med["repeats"] = repeats
+    med["p99_us_runs"] = [r["p99_us"] for r in runs]
+    med["sounding"] = min(r["sounding"] for r in runs)
+    return med
+
+
+def polyphony_ceiling(block: int, *, seconds: float = 1.0, repeats: int = 3, limit: int = 512,
                       sample_rate_hz: float = RATE) -> dict:
     """Largest voice count whose p99 block time stays under CEILING_FRACTION of the period.
 
-    Doubling then bisection; every count tried is measured, and the answer is
-    a count that was itself measured under the bound.
+    Each count is measured ``repeats`` times (``seconds`` each) and judged by the
+    median of the runs' p99 (each run's p99 is kept: the spread). Doubling then
+    bisection; every count tried is measured, and the answer is a count that was
+    itself measured under the bound.
     """
     tried = {}
 
     def ok(n):
         if n not in tried:
-            tried[n] = block_times(n, block, seconds=seconds, sample_rate_hz=sample_rate_hz)
+            tried[n] = _repeated_block_times(n, block, seconds=seconds, repeats=repeats,
+                                             sample_rate_hz=sample_rate_hz)
         return tried[n]["p99_fraction"] < CEILING_FRACTION
 
     if not ok(1):

@@ -7,13 +7,16 @@ from engine.kernels import string_lanes as SL
 
 
 def test_polyphony_search_returns_a_count_measured_under_the_bound():
-    r = B.polyphony_ceiling(128, seconds=0.1, limit=12)
+    r = B.polyphony_ceiling(128, seconds=0.1, repeats=3, limit=12)
     n = r["ceiling"]
     assert 1 <= n <= 12
     m = r["tried"][n]
     assert m["voices"] == n and m["sounding"] == n        # the voices really played
     assert m["p99_fraction"] < B.CEILING_FRACTION
     assert m["p99_us"] < B.CEILING_FRACTION * m["period_us"]
+    # the judged p99 is the median of the runs' own p99s
+    runs = sorted(m["p99_us_runs"])
+    assert len(runs) == 3 and m["p99_us"] == runs[1]
     # every count above the answer that was tried failed the bound (or exceeded the limit)
     for k, t in r["tried"].items():
         if k > n:
