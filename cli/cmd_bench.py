@@ -72,6 +72,10 @@ def _per_voice(quick: bool) -> list:
     else:
         cases = [(pre, rate) for name in INSTRUMENTS
                  for pre in presets.load_instrument(name).strings for rate in RATES]
+    # A second of untimed work first: on this VM the first seconds after idle run
+    # up to 1.5x slower (the first three rows of a run read 138-144 ns where the
+    # same string measured 85-94 ns elsewhere in it).
+    B.per_voice_cost(cases[0][0], cases[0][1], seconds=1.0, repeats=1)
     for pre, rate in cases:
         r = B.per_voice_cost(pre, rate, seconds=0.5 if quick else 1.0, repeats=3 if quick else 5)
         rows.append(r)
