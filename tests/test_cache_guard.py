@@ -47,5 +47,4 @@ def test_the_engine_kernels_cache_carries_the_current_stamp():
         stamp = f.read().strip()
     files = sorted(p for p in (os.path.join(G.KERNELS_DIR, n) for n in os.listdir(G.KERNELS_DIR))
                    if p.endswith(".py"))
-    files.append(os.path.join(os.path.dirname(G.KERNELS_DIR), "midi.py"))
     assert stamp == G.sources_digest(files)

@@ -21,6 +21,7 @@ from engine import midi as M
 from engine import params as P
 from engine.errors import ParameterError
 from engine.kernels import midi_kernel as K
+from engine import midi_rt as RT
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CAPACITY = 8192            # more rows than any generated stream can produce
@@ -39,7 +40,7 @@ class Pair:
 
     def __init__(self, mappings=M.DEFAULT_MAPPINGS, **kw):
         self.py = M.MidiTranslator(mappings, **kw)
-        self.tstate, self.tfloat, self.maps = K.build_translator(mappings, **kw)
+        self.tstate, self.tfloat, self.maps = RT.build_translator(mappings, **kw)
         self.py_events = E.EventBuffer(CAPACITY)
         self.k_events = np.zeros((CAPACITY, E.EV_FIELDS))
         self.n = 0
@@ -308,15 +309,15 @@ def test_degenerate_mapping_stays_in_range():
 
 def test_build_validates_like_the_translator():
     with pytest.raises(ParameterError, match="pitch_bend_range_semitones = 60"):
-        K.build_translator(M.DEFAULT_MAPPINGS, pitch_bend_range_semitones=60)
+        RT.build_translator(M.DEFAULT_MAPPINGS, pitch_bend_range_semitones=60)
     with pytest.raises(ParameterError, match="mapped twice"):
-        K.build_translator([M.MidiMapping("cc:7", "bow_force_n"),
+        RT.build_translator([M.MidiMapping("cc:7", "bow_force_n"),
                             M.MidiMapping("cc:7", "bow_beta")])
     with pytest.raises(ParameterError, match="must be a MidiMapping"):
-        K.build_translator(["cc:7"])
+        RT.build_translator(["cc:7"])
     with pytest.raises(ParameterError, match="mpe must be"):
-        K.build_translator(M.DEFAULT_MAPPINGS, mpe=1)
-    tstate, tfloat, maps = K.build_translator(M.DEFAULT_MAPPINGS)
+        RT.build_translator(M.DEFAULT_MAPPINGS, mpe=1)
+    tstate, tfloat, maps = RT.build_translator(M.DEFAULT_MAPPINGS)
     assert (tstate.dtype, tfloat.dtype, maps.dtype) == (np.int64, np.float64, np.float64)
     assert tstate.shape == (K.T_SIZE,) and tfloat.shape == (K.F_SIZE,)
     assert maps.shape == (len(M.DEFAULT_MAPPINGS), K.N_MAP_FIELDS)
@@ -327,7 +328,7 @@ def test_build_validates_like_the_translator():
 # --- capacity --------------------------------------------------------------------------
 
 def test_full_event_array_drops_and_counts():
-    tstate, tfloat, maps = K.build_translator(M.DEFAULT_MAPPINGS)
+    tstate, tfloat, maps = RT.build_translator(M.DEFAULT_MAPPINGS)
     sentinel = -12345.0
     store = np.full((5, E.EV_FIELDS), sentinel)
     events = store[:3]                     # capacity 3; rows 3, 4 must stay untouched
@@ -357,7 +358,7 @@ def test_full_event_array_drops_and_counts():
 
 
 def test_wrong_arrays_are_refused_without_writing():
-    tstate, tfloat, maps = K.build_translator(M.DEFAULT_MAPPINGS)
+    tstate, tfloat, maps = RT.build_translator(M.DEFAULT_MAPPINGS)
     events = np.zeros((4, E.EV_FIELDS))
     data = as_bytes(mido.Message("note_on", note=60, velocity=100))
     other_maps = np.zeros((2, K.N_MAP_FIELDS))
@@ -401,7 +402,7 @@ def test_garbage_bytes_never_crash_and_stay_in_range(items, mpe):
                                  [0x90, 200, 60], [0xB0, 7], [0xD0], [0xE0, 0], [0xF0, 0xF7],
                                  [0xF8], [0xC0, 5, 5], [0x90, 60, 100, 1], [0xFF, 0xFF, 0xFF]])
 def test_invalid_messages_append_nothing(raw):
-    tstate, tfloat, maps = K.build_translator(M.DEFAULT_MAPPINGS)
+    tstate, tfloat, maps = RT.build_translator(M.DEFAULT_MAPPINGS)
     events = np.zeros((4, E.EV_FIELDS))
     data = np.array(raw, dtype=np.uint8)
     assert K.translate_bytes(data, len(raw), 0, tstate, tfloat, maps, events, 0) == 0
@@ -516,7 +517,8 @@ def test_kernels_use_the_shared_flags_and_load_from_cache():
         assert KERNEL["cache"] is True and type(fn._cache).__name__ == "FunctionCache"
     script = ("import numpy as np\n"
               "from engine.kernels import midi_kernel as K\n"
-              "ts, tf, mp = K.build_translator()\n"
+              "from engine import midi_rt as RT\n"
+              "ts, tf, mp = RT.build_translator()\n"
               "ev = np.zeros((8, 7))\n"
               "msg = np.array([0x90, 60, 100], dtype=np.uint8)\n"
               "n = K.translate_bytes(msg, 3, 0, ts, tf, mp, ev, 0)\n"
@@ -530,3 +532,21 @@ def test_kernels_use_the_shared_flags_and_load_from_cache():
     run()                                     # writes the cache if it was not there
     hits, misses = (int(x) for x in run().stdout.split())
     assert hits >= 1 and misses == 0
+
+
+def test_kernel_numbers_agree_with_the_engine():
+    # midi_kernel keeps its own copies (kernels import nothing above them).
+    assert RT.kernel_numbers_disagree() == []
+
+
+def test_kernels_import_nothing_above_them():
+    import ast
+    import pathlib
+    kernels = pathlib.Path(K.__file__).parent
+    for path in kernels.glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.level >= 2:
+                raise AssertionError(f"{path.name} imports from the layer above: {ast.unparse(node)}")
+            if isinstance(node, (ast.Import, ast.ImportFrom)):
+                names = [a.name for a in node.names] + [getattr(node, "module", None) or ""]
+                assert not any(n.startswith("engine") for n in names), (path.name, ast.unparse(node))

@@ -4,7 +4,8 @@ import os as _os
 
 from ..kernels._cache_guard import KERNELS_DIR as _KERNELS_DIR, drop_stale as _drop_stale
 
-# The JACK callbacks here are cached kernels that compile engine_block's code into
-# them: a kernel change must drop them too (see kernels/_cache_guard.py).
+# The JACK callbacks here are cached kernels that compile the kernels' code (and
+# engine constants, e.g. the event layout) into them: a change there must drop them
+# too (see kernels/_cache_guard.py).
 _drop_stale(_os.path.dirname(_os.path.abspath(__file__)),
-            [_KERNELS_DIR, _os.path.join(_os.path.dirname(_KERNELS_DIR), "midi.py")])
+            [_KERNELS_DIR, _os.path.dirname(_KERNELS_DIR)])

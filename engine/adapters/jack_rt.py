@@ -54,6 +54,7 @@ from .. import events as E
 from ..errors import DeviceError, ParameterError
 from ..kernels import engine_block as EB
 from ..kernels import midi_kernel as MK
+from .. import midi_rt
 from ..kernels._flags import KERNEL
 from ..midi import DEFAULT_MAPPINGS
 from ..voice import BODY_FULL_SCALE_N, BRIDGE_FULL_SCALE_N
@@ -464,7 +465,7 @@ class CallbackState:
             raise ParameterError("the engine is not active; activate() it first")
         inst = engine.instrument
         self.engine = engine
-        self.tstate, self.tfloat, self.maps = MK.build_translator(
+        self.tstate, self.tfloat, self.maps = midi_rt.build_translator(
             mappings if mappings is not None else (inst.midi_map or DEFAULT_MAPPINGS),
             pitch_bend_range_semitones=inst.pitch_bend_range_semitones, mpe=inst.mpe)
         cap = int(max_events or engine.order.shape[0])

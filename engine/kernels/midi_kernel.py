@@ -30,7 +30,7 @@ it as a doubly linked list of keys per channel. The MPE member-channel state (a
 dict keyed by (kind, id), re-sent after each note-on in insertion order) is a
 per-channel list of slot codes in first-insertion order plus a value per slot.
 
-Arrays (made by :func:`build_translator`; the caller owns them)
+Arrays (made by :func:`engine.midi_rt.build_translator`; the caller owns them)
 ---------------------------------------------------------------
 ``tstate`` int64, ``T_SIZE`` long:
 
@@ -73,16 +73,13 @@ given order: ``MAP_SOURCE`` (SRC_*), ``MAP_CC`` (or -1), ``MAP_TARGET_KIND``
 ``MAP_TARGET_HI`` (the target's allowed range).
 
 Threading: [audio-thread] for translate_bytes / reset_translator (one state per
-MIDI input, not locked); [main-thread] for build_translator (allocates).
+MIDI input, not locked); [main-thread] for engine.midi_rt.build_translator (allocates).
 """
 
 import numpy as np
 from numba import njit
 
 from ._flags import KERNEL
-from .. import events as E
-from .. import midi as M
-from .. import params as P
 
 # The shared kernel flags (cache, nogil, error_model="numpy"), but IEEE arithmetic: with
 # FMA contraction a linear curve (lo*(1-x) + hi*x) differs from MidiTranslator's in the
@@ -106,57 +103,59 @@ DATA_BITS = 7                 # pitch bend: value = lsb | msb << 7
 MSG_LEN_SHORT = 2             # program change, channel pressure
 MSG_LEN_LONG = 3              # every other channel message
 
-N_CHANNELS = M.N_CHANNELS
-N_KEYS = M.N_KEYS
-MIDI_DATA_MAX = float(M.MIDI_DATA_MAX)
-PITCH_BEND_MIN = M.PITCH_BEND_MIN
-PITCH_BEND_MAX = M.PITCH_BEND_MAX
-PITCH_BEND_OFFSET = -M.PITCH_BEND_MIN        # 14-bit value 8192 is bend 0
-RELEASE_VELOCITY_DEFAULT = M.RELEASE_VELOCITY_DEFAULT
+# The numbers below are engine.midi's, engine.events' and engine.params' (kernels import
+# nothing above them); tests/test_midi_kernel.py checks that they agree.
+N_CHANNELS = 16
+N_KEYS = 128
+MIDI_DATA_MAX = 127.0
+PITCH_BEND_MIN = -8192
+PITCH_BEND_MAX = 8191
+PITCH_BEND_OFFSET = -PITCH_BEND_MIN          # 14-bit value 8192 is bend 0
+RELEASE_VELOCITY_DEFAULT = 64
 RETRIGGER_RELEASE_VELOCITY = 0               # old note ended by a second note-on
-RPN_PBS_MSB, RPN_PBS_LSB = M.RPN_PITCH_BEND_SENSITIVITY
-RPN_NULL_MSB, RPN_NULL_LSB = M.RPN_NULL
+RPN_PBS_MSB, RPN_PBS_LSB = 0, 0              # RPN 0: pitch-bend sensitivity
+RPN_NULL_MSB, RPN_NULL_LSB = 127, 127
 CENTS_PER_SEMITONE = 100.0
-MPE_MASTER_CHANNEL = M.MPE_MASTER_CHANNEL
-MPE_BEND_RANGE_MAX = M.MPE_BEND_RANGE_MAX_SEMITONES
-PITCH_BEND_RANGE_MAX = M.PITCH_BEND_RANGE_MAX_SEMITONES
+MPE_MASTER_CHANNEL = 0
+MPE_BEND_RANGE_MAX = 96.0                    # semitones
+PITCH_BEND_RANGE_MAX = 48.0
 CC_COUNT = N_KEYS                            # controller numbers 0..127
 
-CC_DATA_ENTRY_MSB = M.CC_DATA_ENTRY_MSB
-CC_DATA_ENTRY_LSB = M.CC_DATA_ENTRY_LSB
-CC_NRPN_LSB = M.CC_NRPN_LSB
-CC_NRPN_MSB = M.CC_NRPN_MSB
-CC_RPN_LSB = M.CC_RPN_LSB
-CC_RPN_MSB = M.CC_RPN_MSB
-CC_ALL_SOUND_OFF = M.CC_ALL_SOUND_OFF
-CC_RESET_ALL_CONTROLLERS = M.CC_RESET_ALL_CONTROLLERS
-CC_ALL_NOTES_OFF = M.CC_ALL_NOTES_OFF
-CC_OMNI_OFF = M.CC_OMNI_OFF
-CC_POLY_ON = M.CC_POLY_ON
-assert tuple(M.CC_NOTES_OFF) == (CC_ALL_NOTES_OFF,) + tuple(range(CC_OMNI_OFF, CC_POLY_ON + 1))
+CC_DATA_ENTRY_MSB = 6
+CC_DATA_ENTRY_LSB = 38
+CC_NRPN_LSB = 98
+CC_NRPN_MSB = 99
+CC_RPN_LSB = 100
+CC_RPN_MSB = 101
+CC_ALL_SOUND_OFF = 120
+CC_RESET_ALL_CONTROLLERS = 121
+CC_ALL_NOTES_OFF = 123
+CC_OMNI_OFF = 124                            # 124..127 end all notes too
+CC_POLY_ON = 127
 
 # --- events (engine.events) ------------------------------------------------------------
-EV_OFFSET = E.EV_OFFSET
-EV_KIND = E.EV_KIND
-EV_CHANNEL = E.EV_CHANNEL
-EV_KEY = E.EV_KEY
-EV_NOTE_ID = E.EV_NOTE_ID
-EV_PARAM = E.EV_PARAM
-EV_VALUE = E.EV_VALUE
-EV_FIELDS = E.EV_FIELDS
-NOTE_ON = E.NOTE_ON
-NOTE_OFF = E.NOTE_OFF
-PARAM = E.PARAM
-EXPRESSION = E.EXPRESSION
-ALL_NOTES_OFF = E.ALL_NOTES_OFF
-ALL_SOUND_OFF = E.ALL_SOUND_OFF
-EXPR_TUNING = E.EXPR_TUNING
-N_EXPRESSIONS = len(E.EXPRESSIONS)
+EV_OFFSET = 0
+EV_KIND = 1
+EV_CHANNEL = 2
+EV_KEY = 3
+EV_NOTE_ID = 4
+EV_PARAM = 5
+EV_VALUE = 6
+EV_FIELDS = 7
+NOTE_ON = 1
+NOTE_OFF = 2
+PARAM = 3
+EXPRESSION = 4
+ALL_NOTES_OFF = 5
+ALL_SOUND_OFF = 6
+EXPR_TUNING = 2
+N_EXPRESSIONS = 3                            # pressure, brightness, tuning
 NONE = -1                                    # no channel / key / note id / param / row
-P_PITCH_BEND = P.PITCH_BEND
-PITCH_BEND_PARAM_MIN = P.PARAMS[P.PITCH_BEND].min
-PITCH_BEND_PARAM_MAX = P.PARAMS[P.PITCH_BEND].max
-TUNING_MIN, TUNING_MAX, _ = M.EXPRESSION_RANGES["tuning"]
+P_PITCH_BEND = 6                             # engine.params PITCH_BEND, semitones
+N_PARAMS = 10
+PITCH_BEND_PARAM_MIN = -48.0
+PITCH_BEND_PARAM_MAX = 48.0
+TUNING_MIN, TUNING_MAX = -96.0, 96.0         # the tuning expression, semitones
 
 # --- maps: one row per mapping ------------------------------------------------------------
 MAP_SOURCE = 0
@@ -184,10 +183,9 @@ CURVE_EXPONENTIAL = 1
 CURVE_SQUARED = 2
 CURVE_CODES = {"linear": CURVE_LINEAR, "exponential": CURVE_EXPONENTIAL,
                "squared": CURVE_SQUARED}
-assert set(CURVE_CODES) == set(M.CURVES)
 
 # --- tstate layout ------------------------------------------------------------------------
-N_SLOTS = N_EXPRESSIONS + P.N_PARAMS        # MPE member-state slot codes
+N_SLOTS = N_EXPRESSIONS + N_PARAMS          # MPE member-state slot codes
 N_NOTE_CELLS = N_CHANNELS * N_KEYS
 LAYOUT_MAGIC = 0x4D49444B0001               # "MIDK", layout version 1
 
@@ -220,52 +218,6 @@ F_BEND = 2
 F_BEND_RANGE = F_BEND + N_CHANNELS
 F_MEMBER_VALUE = F_BEND_RANGE + N_CHANNELS
 F_SIZE = F_MEMBER_VALUE + N_CHANNELS * N_SLOTS
-
-
-# --- building (plain Python) ------------------------------------------------------------------
-def build_translator(mappings=M.DEFAULT_MAPPINGS, *, pitch_bend_range_semitones: float = 2.0,
-                     mpe: bool = False, mpe_bend_range_semitones: float = 48.0):
-    """Validate like :class:`engine.midi.MidiTranslator` (same arguments, same
-    ParameterError messages) and return ``(tstate, tfloat, maps)``, reset.
-    [main-thread]"""
-    spec = M.MidiTranslator(mappings, pitch_bend_range_semitones=pitch_bend_range_semitones,
-                            mpe=mpe, mpe_bend_range_semitones=mpe_bend_range_semitones)
-    maps = np.zeros((len(spec.mappings), N_MAP_FIELDS), dtype=np.float64)
-    tstate = np.zeros(T_SIZE, dtype=np.int64)
-    tfloat = np.zeros(F_SIZE, dtype=np.float64)
-    tstate[T_BY_CC:T_BY_CC + CC_COUNT] = NONE
-    tstate[T_ROW_CHANNEL_PRESSURE] = NONE
-    tstate[T_ROW_POLY_PRESSURE] = NONE
-    tstate[T_ROW_PITCH_BEND] = NONE
-    for row, m in enumerate(spec.mappings):
-        *_, t_lo, t_hi, _unit = M.check_target(m.target)
-        is_expr = m.expression_id >= 0
-        maps[row, MAP_SOURCE] = SOURCE_CODES[m.kind]
-        maps[row, MAP_CC] = m.cc
-        maps[row, MAP_TARGET_KIND] = EXPRESSION if is_expr else PARAM
-        maps[row, MAP_TARGET_ID] = m.expression_id if is_expr else m.param_id
-        maps[row, MAP_MIN] = m.min
-        maps[row, MAP_MAX] = m.max
-        maps[row, MAP_CURVE] = CURVE_CODES[m.curve]
-        maps[row, MAP_INVERT] = 1.0 if m.invert else 0.0
-        maps[row, MAP_IS_SIGN] = 1.0 if m.is_sign else 0.0
-        maps[row, MAP_TARGET_LO] = t_lo
-        maps[row, MAP_TARGET_HI] = t_hi
-        if m.kind == "cc":
-            tstate[T_BY_CC + m.cc] = row
-        elif m.kind == "channel_pressure":
-            tstate[T_ROW_CHANNEL_PRESSURE] = row
-        elif m.kind == "poly_pressure":
-            tstate[T_ROW_POLY_PRESSURE] = row
-        else:
-            tstate[T_ROW_PITCH_BEND] = row
-    tstate[T_LAYOUT] = LAYOUT_MAGIC
-    tstate[T_MPE] = 1 if spec.mpe else 0
-    tstate[T_N_MAPS] = len(spec.mappings)
-    tfloat[F_BEND_RANGE_DEFAULT] = spec.pitch_bend_range_semitones
-    tfloat[F_MPE_BEND_RANGE_DEFAULT] = spec.mpe_bend_range_semitones
-    reset_translator(tstate, tfloat)
-    return tstate, tfloat, maps
 
 
 # --- kernels ------------------------------------------------------------------------------------

@@ -1,0 +1,97 @@
+"""The real-time MIDI translator's arrays, built from MidiTranslator's mappings.
+
+``kernels/midi_kernel.translate_bytes`` turns MIDI bytes into engine events
+inside the audio callback; its state and mapping table are plain arrays, made
+here from the same arguments ``engine.midi.MidiTranslator`` takes (and validated
+by it, so both refuse the same input with the same message). [main-thread]
+"""
+
+import numpy as np
+
+from . import events as E
+from . import midi as M
+from . import params as P
+from .kernels import midi_kernel as K
+
+
+def kernel_numbers_disagree() -> list[str]:
+    """The kernel's copies of MIDI, event and parameter numbers that differ from
+    the engine's own (kernels import nothing above them, so they keep copies)."""
+    pairs = {
+        "N_CHANNELS": (K.N_CHANNELS, M.N_CHANNELS), "N_KEYS": (K.N_KEYS, M.N_KEYS),
+        "MIDI_DATA_MAX": (K.MIDI_DATA_MAX, float(M.MIDI_DATA_MAX)),
+        "PITCH_BEND_MIN": (K.PITCH_BEND_MIN, M.PITCH_BEND_MIN),
+        "PITCH_BEND_MAX": (K.PITCH_BEND_MAX, M.PITCH_BEND_MAX),
+        "RELEASE_VELOCITY_DEFAULT": (K.RELEASE_VELOCITY_DEFAULT, M.RELEASE_VELOCITY_DEFAULT),
+        "RPN_PBS": ((K.RPN_PBS_MSB, K.RPN_PBS_LSB), tuple(M.RPN_PITCH_BEND_SENSITIVITY)),
+        "RPN_NULL": ((K.RPN_NULL_MSB, K.RPN_NULL_LSB), tuple(M.RPN_NULL)),
+        "MPE_MASTER_CHANNEL": (K.MPE_MASTER_CHANNEL, M.MPE_MASTER_CHANNEL),
+        "MPE_BEND_RANGE_MAX": (K.MPE_BEND_RANGE_MAX, M.MPE_BEND_RANGE_MAX_SEMITONES),
+        "PITCH_BEND_RANGE_MAX": (K.PITCH_BEND_RANGE_MAX, M.PITCH_BEND_RANGE_MAX_SEMITONES),
+        "CC_NOTES_OFF": ((K.CC_ALL_NOTES_OFF,) + tuple(range(K.CC_OMNI_OFF, K.CC_POLY_ON + 1)),
+                         tuple(M.CC_NOTES_OFF)),
+        "CURVES": (set(K.CURVE_CODES), set(M.CURVES)),
+        "TUNING": ((K.TUNING_MIN, K.TUNING_MAX), tuple(M.EXPRESSION_RANGES["tuning"][:2])),
+        "N_EXPRESSIONS": (K.N_EXPRESSIONS, len(E.EXPRESSIONS)),
+        "EXPR_TUNING": (K.EXPR_TUNING, E.EXPR_TUNING),
+        "P_PITCH_BEND": (K.P_PITCH_BEND, P.PITCH_BEND), "N_PARAMS": (K.N_PARAMS, P.N_PARAMS),
+        "PITCH_BEND_PARAM": ((K.PITCH_BEND_PARAM_MIN, K.PITCH_BEND_PARAM_MAX),
+                             (P.PARAMS[P.PITCH_BEND].min, P.PARAMS[P.PITCH_BEND].max)),
+    }
+    for name in ("CC_DATA_ENTRY_MSB", "CC_DATA_ENTRY_LSB", "CC_NRPN_LSB", "CC_NRPN_MSB",
+                 "CC_RPN_LSB", "CC_RPN_MSB", "CC_ALL_SOUND_OFF", "CC_RESET_ALL_CONTROLLERS",
+                 "CC_ALL_NOTES_OFF", "CC_OMNI_OFF", "CC_POLY_ON"):
+        pairs[name] = (getattr(K, name), getattr(M, name))
+    for name in ("EV_OFFSET", "EV_KIND", "EV_CHANNEL", "EV_KEY", "EV_NOTE_ID", "EV_PARAM",
+                 "EV_VALUE", "EV_FIELDS", "NOTE_ON", "NOTE_OFF", "PARAM", "EXPRESSION",
+                 "ALL_NOTES_OFF", "ALL_SOUND_OFF"):
+        pairs[name] = (getattr(K, name), getattr(E, name))
+    return [f"{k}: kernel {a!r}, engine {b!r}" for k, (a, b) in pairs.items() if a != b]
+
+
+def build_translator(mappings=M.DEFAULT_MAPPINGS, *, pitch_bend_range_semitones: float = 2.0,
+                     mpe: bool = False, mpe_bend_range_semitones: float = 48.0):
+    """Validate like :class:`engine.midi.MidiTranslator` (same arguments, same
+    ParameterError messages) and return ``(tstate, tfloat, maps)``, reset.
+    [main-thread]"""
+    wrong = kernel_numbers_disagree()
+    if wrong:
+        raise RuntimeError("kernels/midi_kernel.py disagrees with the engine: " + "; ".join(wrong))
+    spec = M.MidiTranslator(mappings, pitch_bend_range_semitones=pitch_bend_range_semitones,
+                            mpe=mpe, mpe_bend_range_semitones=mpe_bend_range_semitones)
+    maps = np.zeros((len(spec.mappings), K.N_MAP_FIELDS), dtype=np.float64)
+    tstate = np.zeros(K.T_SIZE, dtype=np.int64)
+    tfloat = np.zeros(K.F_SIZE, dtype=np.float64)
+    tstate[K.T_BY_CC:K.T_BY_CC + K.CC_COUNT] = K.NONE
+    tstate[K.T_ROW_CHANNEL_PRESSURE] = K.NONE
+    tstate[K.T_ROW_POLY_PRESSURE] = K.NONE
+    tstate[K.T_ROW_PITCH_BEND] = K.NONE
+    for row, m in enumerate(spec.mappings):
+        *_, t_lo, t_hi, _unit = M.check_target(m.target)
+        is_expr = m.expression_id >= 0
+        maps[row, K.MAP_SOURCE] = K.SOURCE_CODES[m.kind]
+        maps[row, K.MAP_CC] = m.cc
+        maps[row, K.MAP_TARGET_KIND] = K.EXPRESSION if is_expr else K.PARAM
+        maps[row, K.MAP_TARGET_ID] = m.expression_id if is_expr else m.param_id
+        maps[row, K.MAP_MIN] = m.min
+        maps[row, K.MAP_MAX] = m.max
+        maps[row, K.MAP_CURVE] = K.CURVE_CODES[m.curve]
+        maps[row, K.MAP_INVERT] = 1.0 if m.invert else 0.0
+        maps[row, K.MAP_IS_SIGN] = 1.0 if m.is_sign else 0.0
+        maps[row, K.MAP_TARGET_LO] = t_lo
+        maps[row, K.MAP_TARGET_HI] = t_hi
+        if m.kind == "cc":
+            tstate[K.T_BY_CC + m.cc] = row
+        elif m.kind == "channel_pressure":
+            tstate[K.T_ROW_CHANNEL_PRESSURE] = row
+        elif m.kind == "poly_pressure":
+            tstate[K.T_ROW_POLY_PRESSURE] = row
+        else:
+            tstate[K.T_ROW_PITCH_BEND] = row
+    tstate[K.T_LAYOUT] = K.LAYOUT_MAGIC
+    tstate[K.T_MPE] = 1 if spec.mpe else 0
+    tstate[K.T_N_MAPS] = len(spec.mappings)
+    tfloat[K.F_BEND_RANGE_DEFAULT] = spec.pitch_bend_range_semitones
+    tfloat[K.F_MPE_BEND_RANGE_DEFAULT] = spec.mpe_bend_range_semitones
+    K.reset_translator(tstate, tfloat)
+    return tstate, tfloat, maps
