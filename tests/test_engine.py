@@ -285,3 +285,17 @@ def test_kernel_slots_match_the_parameter_table():
                       ("P_PRESSURE_FORCE", P.PRESSURE_FORCE)):
         assert getattr(EB, name) == pid, name
     assert P.N_CONTROLS == EB.S.N_CTL
+
+
+def test_engine_arrays_have_one_order_everywhere(violin):
+    """engine_process's array parameters, Engine's attributes and the JACK callback's
+    argument table name the same arrays in the same order, with the same types."""
+    import inspect
+    from engine.adapters import jack_rt as J
+    params = list(inspect.signature(EB.engine_process.py_func).parameters)
+    arrays = [p for p in params[4:] if p not in ("body_scale", "bridge_scale")]
+    assert arrays == list(J.ENGINE_ARRAYS)
+    for name, dtype, ndim in J.ARRAYS:
+        if name in J.ENGINE_ARRAYS:
+            a = getattr(violin, name)
+            assert a.dtype == dtype and a.ndim == ndim and a.flags.c_contiguous, name
