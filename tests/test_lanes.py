@@ -137,3 +137,26 @@ def test_lane_state_is_cache_line_aligned():
     assert eng.lanes.ctypes.data % 64 == 0 and eng.lane_f.ctypes.data % 64 == 0
     assert eng.lanes.shape == (SL.chunk_count(VOICES),
                                SL.padded_modes(eng.coef.shape[2]) * SL.MODE_STRIDE)
+
+
+def test_a_broken_string_is_silenced_not_output():
+    """A non-finite state in one lane (forced here) resets that string; the block's
+    output stays finite and the other strings play on."""
+    from engine.kernels import string_modal as S
+    eng = _engine()
+    out = np.zeros((BLOCK, 1), dtype=np.float32)
+    for b in range(40):
+        eng.process(out, _block_events(b))
+    before = eng.probe_v[:VOICES, :BLOCK].copy()
+    eng.lanes[0, SL.R_STATE0 * SL.LANES + 3] = np.nan        # lane 3's first mode, both rows
+    eng.lanes[0, (SL.R_STATE0 + 1) * SL.LANES + 3] = np.nan
+    eng.process(out, None)
+    assert np.all(np.isfinite(out)) and np.all(np.isfinite(eng.mix_body[:BLOCK]))
+    assert eng.ist[3, S.I_RESETS] == 1 and eng.ist[:VOICES, S.I_RESETS].sum() == 1
+    for b in range(40):
+        eng.process(out, None)
+    assert np.all(np.isfinite(out))
+    late = eng.probe_v[:VOICES, :BLOCK]
+    others = [v for v in range(VOICES) if v != 3]
+    assert np.all(np.sqrt(np.mean(late[others] ** 2, axis=1)) > 0.05)   # still bowed
+    assert np.all(np.isfinite(before))
