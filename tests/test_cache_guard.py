@@ -39,6 +39,10 @@ def test_cache_is_dropped_exactly_when_a_source_changes(tmp_path):
     G.drop_stale(str(src), [str(other)])
     assert not set(mine) & set(os.listdir(cache))
 
+    _cached(cache, *mine)
+    G.drop_stale(str(src), [str(other)], salt="strict_math=True")   # other compile flags
+    assert not set(mine) & set(os.listdir(cache))
+
 
 def test_the_engine_kernels_cache_carries_the_current_stamp():
     import engine.kernels  # noqa: F401  (importing runs the guard)
@@ -47,4 +51,5 @@ def test_the_engine_kernels_cache_carries_the_current_stamp():
         stamp = f.read().strip()
     files = sorted(p for p in (os.path.join(G.KERNELS_DIR, n) for n in os.listdir(G.KERNELS_DIR))
                    if p.endswith(".py"))
-    assert stamp == G.sources_digest(files)
+    from engine.kernels._flags import STRICT_MATH
+    assert stamp == G.sources_digest(files, f"strict_math={STRICT_MATH}")

@@ -271,6 +271,39 @@ def test_poly_notes_share_a_chunk_with_notes_near_their_pitch():
     assert groups.min() * 3 < groups.max()
 
 
+def test_a_chunk_runs_only_the_modes_its_sounding_strings_need():
+    """Idle lanes do not widen the pass: high notes alone run few mode groups, also
+    after a low note in the same chunk has been silenced."""
+    from dataclasses import replace
+    from engine.kernels import string_lanes as SL
+    from engine.kernels import string_modal as S
+    inst = replace(presets.load_instrument("violin-g"), mode="poly", voices=2 * SL.LANES)
+    e = Engine(inst)
+    e.activate(RATE, 256, 1)
+    out = np.zeros((64, 1), dtype=np.float32)
+
+    def groups_for_sounding():
+        on = e.vinfo[:2 * SL.LANES, EB.V_STATE] != EB.IDLE
+        chunks = sorted({v // SL.LANES for v in np.flatnonzero(on)})
+        need = [-(-max(e.ist[v, S.I_MACT] for v in np.flatnonzero(on) if v // SL.LANES == c)
+                  // SL.GROUP) for c in chunks]
+        return [int(e.lane_i[c, SL.LI_GROUPS]) for c in chunks], need
+
+    ev = EventBuffer()
+    ev.note_on(0, 55, 0.5)                      # a low note first ...
+    e.process(out, ev)
+    ev.clear()
+    ev.all_sound_off(0)                          # ... silenced
+    e.process(out, ev)
+    ev.clear()
+    for key in (84, 86, 88):
+        ev.note_on(0, key, 0.5)
+    e.process(out, ev)
+    e.process(out, None)
+    got, need = groups_for_sounding()
+    assert got == need and max(got) * 3 < -(-100 // SL.GROUP)     # G3 would need 25 groups
+
+
 def test_buffer_larger_than_max_block_is_refused(violin):
     with pytest.raises(Exception, match="expected"):
         violin.process(np.zeros((2048, 1), dtype=np.float32), None)

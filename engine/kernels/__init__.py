@@ -5,5 +5,7 @@ the flags in ``_flags``; state lives in arrays the caller allocates once.
 """
 
 from ._cache_guard import KERNELS_DIR as _KERNELS_DIR, drop_stale as _drop_stale
+from ._flags import STRICT_MATH as _STRICT_MATH
 
-_drop_stale(_KERNELS_DIR)
+# numba's cache key leaves out the compile flags: UNDERTONE_STRICT_MATH is part of the digest.
+_drop_stale(_KERNELS_DIR, salt=f"strict_math={_STRICT_MATH}")

@@ -37,8 +37,8 @@ def cache_dir(source_dir: str) -> str | None:
     return None
 
 
-def sources_digest(files) -> str:
-    h = hashlib.sha1()
+def sources_digest(files, salt: str = "") -> str:
+    h = hashlib.sha1(salt.encode())
     for path in files:
         h.update(os.path.basename(path).encode())
         with open(path, "rb") as f:
@@ -46,16 +46,17 @@ def sources_digest(files) -> str:
     return h.hexdigest()
 
 
-def drop_stale(source_dir: str, depends_on=()) -> None:
-    """Remove the cached functions of ``source_dir`` if its sources, or the files
-    ``depends_on`` (directories: their .py files), changed."""
+def drop_stale(source_dir: str, depends_on=(), salt: str = "") -> None:
+    """Remove the cached functions of ``source_dir`` if its sources, the files
+    ``depends_on`` (directories: their .py files) or ``salt`` changed. The salt
+    carries compile settings numba's cache does not key on (strict math)."""
     path = cache_dir(source_dir)
     if path is None:
         return
     files = []
     for item in (source_dir, *depends_on):
         files += sorted(glob.glob(os.path.join(item, "*.py"))) if os.path.isdir(item) else [item]
-    digest = sources_digest(files)
+    digest = sources_digest(files, salt)
     stamp = os.path.join(path, STAMP)
     try:
         with open(stamp) as f:

@@ -98,11 +98,15 @@ def load_bodies(designs, phys, body_lanes, lane_f):
 
 @njit(**KERNEL)
 def update_groups(c, lanes, lane_i, ist, nvoices):
-    """Mode groups the chunk's pass must run: enough for its widest string."""
+    """Mode groups the chunk's pass must run: enough for its widest sounding string.
+
+    Idle lanes do not count: their state is zero (``clear_lane``) and stays zero,
+    and a lane that starts again is retuned before its first sample.
+    """
     widest = 0
     for lane in range(LANES):
         v = c * LANES + lane
-        if v < nvoices:
+        if v < nvoices and lane_i[c, LI_ON + lane] == 1:
             widest = max(widest, ist[v, S.I_MACT])
     groups = (widest + GROUP - 1) // GROUP
     lane_i[c, LI_GROUPS] = min(groups, lanes.shape[1] // (GROUP * MODE_STRIDE))
@@ -214,7 +218,8 @@ def _lane_constants(v, c, lane, phys, fst, lane_f):
 
 
 @helper
-def _enter_chunk(c, phys, lane_i, lane_f, ist, fst, ctl, alpha, tgt, peak, peak_col, nvoices):
+def _enter_chunk(c, phys, lanes, lane_i, lane_f, ist, fst, ctl, alpha, tgt, peak, peak_col,
+                 nvoices):
     """Copy the chunk's per-string controls, constants, gains and peaks into its lanes
     (structure of arrays, so the per-sample work runs 8-wide); count
     exponential-law lanes and note whether a sounding lane is dirty."""
@@ -245,6 +250,7 @@ def _enter_chunk(c, phys, lane_i, lane_f, ist, fst, ctl, alpha, tgt, peak, peak_
                 lane_f[c, LF_SOLVE + lane] = 1.0
     lane_i[c, LI_EXP] = n_exp
     lane_i[c, LI_DIRTY] = dirty
+    update_groups(c, lanes, lane_i, ist, nvoices)
 
 
 @helper
@@ -340,7 +346,8 @@ def process_chunk(n, start, c, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl,
     f_off = c * lane_f.shape[1]
     b_off = c * body_lanes.shape[1]
     n_res = body_lanes.shape[1] // BODY_STRIDE
-    _enter_chunk(c, phys, lane_i, lane_f, ist, fst, ctl, alpha, tgt, peak, peak_col, nvoices)
+    _enter_chunk(c, phys, lanes, lane_i, lane_f, ist, fst, ctl, alpha, tgt, peak, peak_col,
+                 nvoices)
     for i in range(n):
         o = start + i
         smooth_pass(lane_f, f_off)
