@@ -87,46 +87,36 @@ from dataclasses import dataclass, field
 from . import events as E
 from . import params as P
 from .errors import ParameterError, PresetError
+from .kernels import midi_kernel as _K
 
 # --- MIDI numbers, named once -------------------------------------------------
+# Those the compiled real-time twin reads are defined with it (kernels/midi_kernel.py).
+from .kernels.midi_kernel import (  # noqa: E402,F401
+    CC_ALL_NOTES_OFF, CC_ALL_SOUND_OFF, CC_DATA_ENTRY_LSB, CC_DATA_ENTRY_MSB, CC_NRPN_LSB,
+    CC_NRPN_MSB, CC_OMNI_OFF, CC_POLY_ON, CC_RESET_ALL_CONTROLLERS, CC_RPN_LSB, CC_RPN_MSB,
+    MPE_MASTER_CHANNEL, N_CHANNELS, N_KEYS, PITCH_BEND_MAX, PITCH_BEND_MIN,
+    RELEASE_VELOCITY_DEFAULT)
+
 CC_BANK_SELECT = 0
 CC_MOD_WHEEL = 1
 CC_BREATH = 2
-CC_DATA_ENTRY_MSB = 6
 CC_EXPRESSION = 11
 CC_BOW_DIRECTION = 20          # general-purpose controller 5 (CC 20 is undefined in GM)
-CC_DATA_ENTRY_LSB = 38
 CC_BRIGHTNESS = 74             # sound controller 5; MPE "timbre"
-CC_NRPN_LSB = 98
-CC_NRPN_MSB = 99
-CC_RPN_LSB = 100
-CC_RPN_MSB = 101
-CC_ALL_SOUND_OFF = 120
-CC_RESET_ALL_CONTROLLERS = 121
 CC_LOCAL_CONTROL = 122
-CC_ALL_NOTES_OFF = 123
-CC_OMNI_OFF = 124
 CC_OMNI_ON = 125
 CC_MONO_ON = 126
-CC_POLY_ON = 127
 CC_MAPPABLE_MAX = 119          # 120..127 are channel-mode messages
 # Controllers the translator interprets itself (RPN/NRPN selection and data entry).
 CC_RESERVED = (CC_DATA_ENTRY_MSB, CC_DATA_ENTRY_LSB, CC_NRPN_LSB, CC_NRPN_MSB,
                CC_RPN_LSB, CC_RPN_MSB)
 CC_NOTES_OFF = (CC_ALL_NOTES_OFF, CC_OMNI_OFF, CC_OMNI_ON, CC_MONO_ON, CC_POLY_ON)
 
-RPN_PITCH_BEND_SENSITIVITY = (0, 0)      # (MSB, LSB)
-RPN_NULL = (127, 127)
+RPN_PITCH_BEND_SENSITIVITY = (_K.RPN_PBS_MSB, _K.RPN_PBS_LSB)      # (MSB, LSB)
+RPN_NULL = (_K.RPN_NULL_MSB, _K.RPN_NULL_LSB)
 
-MIDI_DATA_MAX = 127                      # 7-bit data byte
-N_CHANNELS = 16
-N_KEYS = 128
-PITCH_BEND_MIN = -8192                   # mido's pitchwheel range
-PITCH_BEND_MAX = 8191
-RELEASE_VELOCITY_DEFAULT = 64            # note-on velocity 0 = note-off velocity 64
-
-MPE_MASTER_CHANNEL = 0                   # lower zone: master 0, members 1..15
-MPE_BEND_RANGE_MAX_SEMITONES = 96.0      # MPE 1.0 allows up to 96 semitones
+MIDI_DATA_MAX = int(_K.MIDI_DATA_MAX)    # 7-bit data byte
+MPE_BEND_RANGE_MAX_SEMITONES = _K.MPE_BEND_RANGE_MAX
 
 PITCH_BEND_RANGE_MAX_SEMITONES = P.param("pitch_bend_semitones").max
 

@@ -15,37 +15,21 @@ from .kernels import midi_kernel as K
 
 
 def kernel_numbers_disagree() -> list[str]:
-    """The kernel's copies of MIDI, event and parameter numbers that differ from
-    the engine's own (kernels import nothing above them, so they keep copies)."""
+    """The kernel's copies of engine values that differ from the engine's own (the
+    MIDI numbers engine.midi imports from the kernel, and the event layout both take
+    from engine_block, have one definition and need no check)."""
     pairs = {
-        "N_CHANNELS": (K.N_CHANNELS, M.N_CHANNELS), "N_KEYS": (K.N_KEYS, M.N_KEYS),
-        "MIDI_DATA_MAX": (K.MIDI_DATA_MAX, float(M.MIDI_DATA_MAX)),
-        "PITCH_BEND_MIN": (K.PITCH_BEND_MIN, M.PITCH_BEND_MIN),
-        "PITCH_BEND_MAX": (K.PITCH_BEND_MAX, M.PITCH_BEND_MAX),
-        "RELEASE_VELOCITY_DEFAULT": (K.RELEASE_VELOCITY_DEFAULT, M.RELEASE_VELOCITY_DEFAULT),
-        "RPN_PBS": ((K.RPN_PBS_MSB, K.RPN_PBS_LSB), tuple(M.RPN_PITCH_BEND_SENSITIVITY)),
-        "RPN_NULL": ((K.RPN_NULL_MSB, K.RPN_NULL_LSB), tuple(M.RPN_NULL)),
-        "MPE_MASTER_CHANNEL": (K.MPE_MASTER_CHANNEL, M.MPE_MASTER_CHANNEL),
-        "MPE_BEND_RANGE_MAX": (K.MPE_BEND_RANGE_MAX, M.MPE_BEND_RANGE_MAX_SEMITONES),
         "PITCH_BEND_RANGE_MAX": (K.PITCH_BEND_RANGE_MAX, M.PITCH_BEND_RANGE_MAX_SEMITONES),
         "CC_NOTES_OFF": ((K.CC_ALL_NOTES_OFF,) + tuple(range(K.CC_OMNI_OFF, K.CC_POLY_ON + 1)),
                          tuple(M.CC_NOTES_OFF)),
         "CURVES": (set(K.CURVE_CODES), set(M.CURVES)),
         "TUNING": ((K.TUNING_MIN, K.TUNING_MAX), tuple(M.EXPRESSION_RANGES["tuning"][:2])),
         "N_EXPRESSIONS": (K.N_EXPRESSIONS, len(E.EXPRESSIONS)),
-        "EXPR_TUNING": (K.EXPR_TUNING, E.EXPR_TUNING),
-        "P_PITCH_BEND": (K.P_PITCH_BEND, P.PITCH_BEND), "N_PARAMS": (K.N_PARAMS, P.N_PARAMS),
+        "N_PARAMS": (K.N_PARAMS, P.N_PARAMS),
+        "P_PITCH_BEND": (K.P_PITCH_BEND, P.PITCH_BEND),
         "PITCH_BEND_PARAM": ((K.PITCH_BEND_PARAM_MIN, K.PITCH_BEND_PARAM_MAX),
                              (P.PARAMS[P.PITCH_BEND].min, P.PARAMS[P.PITCH_BEND].max)),
     }
-    for name in ("CC_DATA_ENTRY_MSB", "CC_DATA_ENTRY_LSB", "CC_NRPN_LSB", "CC_NRPN_MSB",
-                 "CC_RPN_LSB", "CC_RPN_MSB", "CC_ALL_SOUND_OFF", "CC_RESET_ALL_CONTROLLERS",
-                 "CC_ALL_NOTES_OFF", "CC_OMNI_OFF", "CC_POLY_ON"):
-        pairs[name] = (getattr(K, name), getattr(M, name))
-    for name in ("EV_OFFSET", "EV_KIND", "EV_CHANNEL", "EV_KEY", "EV_NOTE_ID", "EV_PARAM",
-                 "EV_VALUE", "EV_FIELDS", "NOTE_ON", "NOTE_OFF", "PARAM", "EXPRESSION",
-                 "ALL_NOTES_OFF", "ALL_SOUND_OFF"):
-        pairs[name] = (getattr(K, name), getattr(E, name))
     return [f"{k}: kernel {a!r}, engine {b!r}" for k, (a, b) in pairs.items() if a != b]
 
 

@@ -545,8 +545,10 @@ def test_kernels_import_nothing_above_them():
     kernels = pathlib.Path(K.__file__).parent
     for path in kernels.glob("*.py"):
         for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.ImportFrom) and node.level >= 2:
-                raise AssertionError(f"{path.name} imports from the layer above: {ast.unparse(node)}")
-            if isinstance(node, (ast.Import, ast.ImportFrom)):
-                names = [a.name for a in node.names] + [getattr(node, "module", None) or ""]
-                assert not any(n.startswith("engine") for n in names), (path.name, ast.unparse(node))
+            above = False
+            if isinstance(node, ast.ImportFrom):
+                above = node.level >= 2 or (node.level == 0
+                                            and (node.module or "").split(".")[0] == "engine")
+            elif isinstance(node, ast.Import):
+                above = any(a.name.split(".")[0] == "engine" for a in node.names)
+            assert not above, f"{path.name} imports from the layer above: {ast.unparse(node)}"

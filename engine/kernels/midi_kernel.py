@@ -80,6 +80,10 @@ import numpy as np
 from numba import njit
 
 from ._flags import KERNEL
+# The event row layout and kinds, and the pitch-bend parameter id, as engine_block has them.
+from .engine_block import (ALL_NOTES_OFF, ALL_SOUND_OFF, EV_CHANNEL, EV_FIELDS, EV_KEY,  # noqa: F401
+                           EV_KIND, EV_NOTE_ID, EV_OFFSET, EV_PARAM, EV_VALUE, EXPR_TUNING,
+                           EXPRESSION, NOTE_OFF, NOTE_ON, PARAM, P_BEND as P_PITCH_BEND)
 
 # The shared kernel flags (cache, nogil, error_model="numpy"), but IEEE arithmetic: with
 # FMA contraction a linear curve (lo*(1-x) + hi*x) differs from MidiTranslator's in the
@@ -103,22 +107,21 @@ DATA_BITS = 7                 # pitch bend: value = lsb | msb << 7
 MSG_LEN_SHORT = 2             # program change, channel pressure
 MSG_LEN_LONG = 3              # every other channel message
 
-# The numbers below are engine.midi's, engine.events' and engine.params' (kernels import
-# nothing above them); tests/test_midi_kernel.py checks that they agree.
+# MIDI numbers the compiled translator reads; engine/midi.py imports them from here
+# (one definition: the engine layer reads the kernel layer, never the other way).
 N_CHANNELS = 16
 N_KEYS = 128
-MIDI_DATA_MAX = 127.0
-PITCH_BEND_MIN = -8192
+MIDI_DATA_MAX = 127.0                        # 7-bit data byte
+PITCH_BEND_MIN = -8192                       # mido's pitchwheel range
 PITCH_BEND_MAX = 8191
 PITCH_BEND_OFFSET = -PITCH_BEND_MIN          # 14-bit value 8192 is bend 0
-RELEASE_VELOCITY_DEFAULT = 64
+RELEASE_VELOCITY_DEFAULT = 64                # note-on velocity 0 = note-off velocity 64
 RETRIGGER_RELEASE_VELOCITY = 0               # old note ended by a second note-on
 RPN_PBS_MSB, RPN_PBS_LSB = 0, 0              # RPN 0: pitch-bend sensitivity
 RPN_NULL_MSB, RPN_NULL_LSB = 127, 127
 CENTS_PER_SEMITONE = 100.0
-MPE_MASTER_CHANNEL = 0
-MPE_BEND_RANGE_MAX = 96.0                    # semitones
-PITCH_BEND_RANGE_MAX = 48.0
+MPE_MASTER_CHANNEL = 0                       # lower zone: master 0, members 1..15
+MPE_BEND_RANGE_MAX = 96.0                    # semitones; MPE 1.0 allows up to 96
 CC_COUNT = N_KEYS                            # controller numbers 0..127
 
 CC_DATA_ENTRY_MSB = 6
@@ -133,29 +136,14 @@ CC_ALL_NOTES_OFF = 123
 CC_OMNI_OFF = 124                            # 124..127 end all notes too
 CC_POLY_ON = 127
 
-# --- events (engine.events) ------------------------------------------------------------
-EV_OFFSET = 0
-EV_KIND = 1
-EV_CHANNEL = 2
-EV_KEY = 3
-EV_NOTE_ID = 4
-EV_PARAM = 5
-EV_VALUE = 6
-EV_FIELDS = 7
-NOTE_ON = 1
-NOTE_OFF = 2
-PARAM = 3
-EXPRESSION = 4
-ALL_NOTES_OFF = 5
-ALL_SOUND_OFF = 6
-EXPR_TUNING = 2
-N_EXPRESSIONS = 3                            # pressure, brightness, tuning
-NONE = -1                                    # no channel / key / note id / param / row
-P_PITCH_BEND = 6                             # engine.params PITCH_BEND, semitones
-N_PARAMS = 10
-PITCH_BEND_PARAM_MIN = -48.0
+# Copies of engine-layer values (checked by engine.midi_rt.kernel_numbers_disagree).
+PITCH_BEND_RANGE_MAX = 48.0                  # params: pitch_bend_semitones max
+N_EXPRESSIONS = 3                            # events.EXPRESSIONS: pressure, brightness, tuning
+N_PARAMS = 10                                # params.N_PARAMS
+PITCH_BEND_PARAM_MIN = -48.0                 # params: pitch_bend_semitones range
 PITCH_BEND_PARAM_MAX = 48.0
-TUNING_MIN, TUNING_MAX = -96.0, 96.0         # the tuning expression, semitones
+TUNING_MIN, TUNING_MAX = -96.0, 96.0         # midi.EXPRESSION_RANGES["tuning"], semitones
+NONE = -1                                    # no channel / key / note id / param / row
 
 # --- maps: one row per mapping ------------------------------------------------------------
 MAP_SOURCE = 0
