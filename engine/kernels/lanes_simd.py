@@ -80,6 +80,28 @@ def _vector_tools(builder):
     return vec, fma, at
 
 
+def _unary(builder, vec, name):
+    """A one-operand LLVM vector intrinsic (``fabs``, ``sqrt``) as a call maker."""
+    fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(vec, [vec]),
+                                        f"llvm.{name}.v{LANES}f64")
+    return lambda x: builder.call(fn, [x])
+
+
+def _columns(builder, at, data, off):
+    """Pointer to, and load of, one LANES-wide column of a chunk's ``lane_f`` row."""
+    def ptr(col):
+        return at(data, builder.add(off, ir.Constant(ir.IntType(64), col)))
+
+    def load(col):
+        return builder.load(ptr(col), align=8)
+
+    return ptr, load
+
+
+def _splat(vec, x):
+    return ir.Constant(vec, [x] * LANES)
+
+
 @intrinsic
 def modal_pass(typingctx, n_groups, lanes, x_off, par, lane_f, kick_off, acc_off):
     """One sample of ``n_groups * GROUP`` modes for the LANES strings of a chunk.
@@ -203,15 +225,12 @@ def smooth_pass(typingctx, lane_f, f_off):
 
     def codegen(context, builder, signature, args):
         f_arr, off = args
-        i64 = ir.IntType(64)
         _, _, at = _vector_tools(builder)
         fd = context.make_array(signature.args[0])(context, builder, f_arr).data
+        ptr, load = _columns(builder, at, fd, off)
         for k in range(S.N_CTL):
-            c_at = at(fd, builder.add(off, ir.Constant(i64, LF_CTL + k * LANES)))
-            t = builder.load(at(fd, builder.add(off, ir.Constant(i64, LF_TGT + k * LANES))),
-                             align=8)
-            a = builder.load(at(fd, builder.add(off, ir.Constant(i64, LF_ALPHA + k * LANES))),
-                             align=8)
+            c_at = ptr(LF_CTL + k * LANES)
+            t, a = load(LF_TGT + k * LANES), load(LF_ALPHA + k * LANES)
             c = builder.load(c_at, align=8)
             builder.store(builder.fadd(c, builder.fmul(a, builder.fsub(t, c))), c_at, align=8)
         return context.get_dummy_value()
@@ -235,21 +254,13 @@ def bow_pass(typingctx, lane_f, f_off):
 
     def codegen(context, builder, signature, args):
         f_arr, off = args
-        i64 = ir.IntType(64)
         vec, _, at = _vector_tools(builder)
         fd = context.make_array(signature.args[0])(context, builder, f_arr).data
-        fn_t = ir.FunctionType(vec, [vec])
-        sqrt_fn = cgutils.get_or_insert_function(builder.module, fn_t, f"llvm.sqrt.v{LANES}f64")
-        fabs_fn = cgutils.get_or_insert_function(builder.module, fn_t, f"llvm.fabs.v{LANES}f64")
-
-        def ptr(col):
-            return at(fd, builder.add(off, ir.Constant(i64, col)))
-
-        def load(col):
-            return builder.load(ptr(col), align=8)
+        sqrt, fabs = _unary(builder, vec, "sqrt"), _unary(builder, vec, "fabs")
+        ptr, load = _columns(builder, at, fd, off)
 
         def splat(x):
-            return ir.Constant(vec, [x] * LANES)
+            return _splat(vec, x)
 
         def lt(a, b):
             return builder.fcmp_ordered("<", a, b)
@@ -265,7 +276,7 @@ def bow_pass(typingctx, lane_f, f_off):
         y, mus, mud, v0 = load(LF_Y), load(LF_MUS), load(LF_MUD), load(LF_V0)
         active = builder.and_(lt(zero, force), lt(zero, y))
         a = fmul(y, force)
-        w = builder.call(fabs_fn, [dv])
+        w = fabs(dv)
         sign = sel(builder.fcmp_ordered(">=", dv, zero), one, splat(-1.0))
         dmu = fsub(mus, mud)
         can_stick = builder.fcmp_ordered("<=", w, fmul(a, mus))
@@ -273,7 +284,7 @@ def bow_pass(typingctx, lane_f, f_off):
         pv = fadd(p, v0)
         disc = fsub(fmul(pv, pv), fmul(fmul(fmul(splat(4.0), v0), a), dmu))
         has_root = builder.fcmp_ordered(">=", disc, zero)
-        root = builder.call(sqrt_fn, [sel(has_root, disc, zero)])
+        root = sqrt(sel(has_root, disc, zero))
         x = fmul(splat(0.5), fadd(fsub(p, v0), root))
         slip_ok = builder.and_(has_root, lt(zero, x))
         x = sel(slip_ok, x, zero)
@@ -313,17 +324,15 @@ def flush_pass(typingctx, n_groups, lanes, x_off, n_res, body_lanes, b_off):
         n, x_arr, x_base, nr, b_arr, b_base = args
         i64 = ir.IntType(64)
         vec, _, at = _vector_tools(builder)
-        fabs_fn = cgutils.get_or_insert_function(
-            builder.module, ir.FunctionType(vec, [vec]), f"llvm.fabs.v{LANES}f64")
-        floor = ir.Constant(vec, [S.DENORMAL_FLOOR] * LANES)
-        zero = ir.Constant(vec, [0.0] * LANES)
+        fabs = _unary(builder, vec, "fabs")
+        floor, zero = _splat(vec, S.DENORMAL_FLOOR), _splat(vec, 0.0)
 
         def flush(data, base, index, stride, rows):
             first = builder.add(base, builder.mul(index, ir.Constant(i64, stride)))
             for row in rows:
                 p = at(data, builder.add(first, ir.Constant(i64, row * LANES)))
                 x = builder.load(p, align=8)
-                tiny = builder.fcmp_ordered("<", builder.call(fabs_fn, [x]), floor)
+                tiny = builder.fcmp_ordered("<", fabs(x), floor)
                 builder.store(builder.select(tiny, zero, x), p, align=8)
 
         xd = context.make_array(signature.args[1])(context, builder, x_arr).data
@@ -356,8 +365,8 @@ def output_pass(typingctx, lane_f, f_off, bridge_scale, body_scale):
         i64 = ir.IntType(64)
         vec, _, at = _vector_tools(builder)
         fd = context.make_array(signature.args[0])(context, builder, f_arr).data
-        fabs_fn = cgutils.get_or_insert_function(
-            builder.module, ir.FunctionType(vec, [vec]), f"llvm.fabs.v{LANES}f64")
+        fabs = _unary(builder, vec, "fabs")
+        ptr, load = _columns(builder, at, fd, off)
         mask_t = ir.VectorType(ir.IntType(1), LANES)
         or_fn = cgutils.get_or_insert_function(
             builder.module, ir.FunctionType(ir.IntType(1), [mask_t]),
@@ -366,12 +375,6 @@ def output_pass(typingctx, lane_f, f_off, bridge_scale, body_scale):
             builder.module, ir.FunctionType(ir.DoubleType(), [ir.DoubleType(), vec]),
             f"llvm.vector.reduce.fadd.v{LANES}f64")
 
-        def ptr(col):
-            return at(fd, builder.add(off, ir.Constant(i64, col)))
-
-        def load(col):
-            return builder.load(ptr(col), align=8)
-
         def splat_of(x):
             v = ir.Constant(vec, ir.Undefined)
             for k in range(LANES):
@@ -379,7 +382,7 @@ def output_pass(typingctx, lane_f, f_off, bridge_scale, body_scale):
             return v
 
         def splat(x):
-            return ir.Constant(vec, [x] * LANES)
+            return _splat(vec, x)
 
         fmul, fadd, fsub, sel = builder.fmul, builder.fadd, builder.fsub, builder.select
         zero = splat(0.0)
@@ -389,13 +392,12 @@ def output_pass(typingctx, lane_f, f_off, bridge_scale, body_scale):
         gain = fadd(gain, fmul(splat(S.GAIN_ALPHA), fsub(load(LF_GAIN_TGT), gain)))
         ob = fmul(fmul(gain, splat_of(bscale)), bridge)
         oy = fmul(fmul(gain, splat_of(yscale)), yb)
-        aob = builder.call(fabs_fn, [ob])
-        aoy = builder.call(fabs_fn, [oy])
+        aob, aoy = fabs(ob), fabs(oy)
         limit = splat(S.STATE_LIMIT)
         knee = splat(S.LIMIT_KNEE)
         healthy = builder.and_(
-            builder.and_(builder.fcmp_ordered("<", builder.call(fabs_fn, [bridge]), limit),
-                         builder.fcmp_ordered("<", builder.call(fabs_fn, [yb]), limit)),
+            builder.and_(builder.fcmp_ordered("<", fabs(bridge), limit),
+                         builder.fcmp_ordered("<", fabs(yb), limit)),
             builder.and_(builder.fcmp_ordered("<=", aob, knee),
                          builder.fcmp_ordered("<=", aoy, knee)))
         scalar = builder.call(or_fn, [builder.and_(on, builder.not_(healthy))])
