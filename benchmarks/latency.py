@@ -33,7 +33,6 @@ import importlib.util
 import json
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import tempfile
@@ -45,6 +44,8 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 TOOLS = os.path.join(ROOT, "tests", "rt_tools")
 sys.path.insert(0, ROOT)
+sys.path.insert(0, os.path.join(ROOT, "tests"))
+from rt_tools.jackd import stop_process  # noqa: E402  (the real-time tests' own helper)
 
 SAMPLE_RATE_HZ = 48000
 PERIODS_FRAMES = (64, 128, 256)
@@ -113,15 +114,8 @@ def _env(server: str) -> dict:
 
 
 def _stop(proc) -> None:
-    """Stop a process we started, by its pid: SIGTERM, then SIGKILL."""
-    if proc is None or proc.poll() is not None:
-        return
-    proc.send_signal(signal.SIGTERM)
-    try:
-        proc.wait(timeout=5)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait(timeout=5)
+    if proc is not None:
+        stop_process(proc)
 
 
 def _start_server(period_frames: int, sync: bool, env: dict, log_path: str):

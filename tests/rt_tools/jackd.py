@@ -122,7 +122,7 @@ class JackServer:
                 if server_running(timeout_s=2.0):
                     return cls(proc, log_path, workdir)
                 time.sleep(0.2)
-            _stop(proc)
+            stop_process(proc)
             with open(log_path, errors="replace") as f:
                 tail = f.read()[-400:].strip().replace("\n", " | ")
             errors.append(f"jackd {' '.join(extra + JACKD_ARGS)}: {tail or 'no output'}")
@@ -130,7 +130,7 @@ class JackServer:
 
     def release(self) -> None:
         if self.proc is not None:
-            _stop(self.proc)
+            stop_process(self.proc)
             self.proc = None
 
     # --- xruns by client, from the log -------------------------------------------------------
@@ -161,7 +161,7 @@ class JackServer:
         return counts
 
 
-def _stop(proc: subprocess.Popen) -> None:
+def stop_process(proc: subprocess.Popen) -> None:
     """Stop a process we started, by its pid: SIGTERM, then SIGKILL."""
     if proc.poll() is not None:
         return
@@ -199,5 +199,5 @@ class CReference:
 
     def stop(self) -> None:
         if self.proc is not None:
-            _stop(self.proc)
+            stop_process(self.proc)
             self.proc = None
