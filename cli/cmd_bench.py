@@ -39,9 +39,12 @@ def run(args) -> int:
     report["warm_start"] = B.start_up_s(repeats=3)
     _say(f"warm start  {report['warm_start']['seconds']:.2f} s to the first block "
          f"(median of 3, {report['warm_start']['min']:.2f}-{report['warm_start']['max']:.2f} s)")
+    report["cold_start"] = B.start_up_s(repeats=1 if args.quick else 3, cold=True)
+    _say(f"cold start  {_start_text(report['cold_start'])} (empty numba cache, compile helpers)")
     if not args.quick:
-        report["cold_start"] = B.start_up_s(repeats=2, cold=True)
-        _say(f"cold start  {report['cold_start']['seconds']:.2f} s (empty numba cache)")
+        report["cold_start_serial"] = B.start_up_s(repeats=2, cold=True, helpers=False)
+        _say(f"cold start  {_start_text(report['cold_start_serial'])} (empty numba cache, "
+             f"helpers off)")
         report["memory"] = [B.memory_bytes(_engine(name)) for name in INSTRUMENTS]
         for m in report["memory"]:
             _say(f"memory      {m['instrument']:<12} {m['bytes'] / 1024:8.1f} KiB, "
@@ -51,6 +54,12 @@ def run(args) -> int:
     if args.markdown:
         _write(args.markdown, markdown(report))
     return 0
+
+
+def _start_text(s: dict) -> str:
+    if s["repeats"] == 1:
+        return f"{s['seconds']:.2f} s (1 run)"
+    return f"{s['seconds']:.2f} s (median of {s['repeats']}, {s['min']:.2f}-{s['max']:.2f} s)"
 
 
 def _say(text: str) -> None:
@@ -164,13 +173,14 @@ def markdown(report: dict) -> str:
         runs = ", ".join(f"{x:.0f}" for x in mm.get("p99_us_runs", []))
         out.append(f"| {r['block']} | {r['ceiling']} | {mm.get('p50_us', 0):.0f} | "
                    f"{mm.get('p99_us', 0):.0f} | [{runs}] | {mm.get('period_us', 0):.0f} |")
-    w = report["warm_start"]
     out += ["", "## Start-up (fresh process to the first processed block)", "",
-            f"- warm (numba cache filled): {w['seconds']:.2f} s (median of {w['repeats']}, "
-            f"{w['min']:.2f}-{w['max']:.2f} s)"]
+            f"- warm (numba cache filled): {_start_text(report['warm_start'])}"]
     if "cold_start" in report:
-        c = report["cold_start"]
-        out.append(f"- cold (empty cache): {c['seconds']:.2f} s (median of {c['repeats']})")
+        out.append(f"- cold (empty cache, two compile helpers): "
+                   f"{_start_text(report['cold_start'])}")
+    if "cold_start_serial" in report:
+        out.append(f"- cold (empty cache, helpers off: `UNDERTONE_PREBUILD=0`): "
+                   f"{_start_text(report['cold_start_serial'])}")
     if "memory" in report:
         out += ["", "## Memory (audio state owned by the engine at 48 kHz, 128 frames)", "",
                 "| instrument | voices | KiB | KiB per voice |", "|---|---|---|---|"]

@@ -186,11 +186,12 @@ print("first-block", flush=True)
 """
 
 
-def start_up_s(*, repeats: int = 3, cold: bool = False) -> dict:
+def start_up_s(*, repeats: int = 3, cold: bool = False, helpers: bool = True) -> dict:
     """Seconds from spawning a fresh interpreter to its first processed block.
 
     ``cold``: an empty numba cache every time (everything compiles); warm: the
-    project's normal cache, filled first.
+    project's normal cache, filled first. ``helpers=False`` compiles in the
+    engine's process only (``UNDERTONE_PREBUILD=0``; see engine.prebuild).
     """
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     times = []
@@ -199,6 +200,9 @@ def start_up_s(*, repeats: int = 3, cold: bool = False) -> dict:
         tmp = tempfile.mkdtemp(prefix="undertone-cold-") if cold else None
         if tmp:
             env["NUMBA_CACHE_DIR"] = tmp
+        env.pop("UNDERTONE_PREBUILD", None)
+        if not helpers:
+            env["UNDERTONE_PREBUILD"] = "0"
         t0 = time.perf_counter()
         out = subprocess.run([sys.executable, "-c", STARTUP_SCRIPT], cwd=root, env=env,
                              capture_output=True, text=True, timeout=600)
@@ -208,4 +212,4 @@ def start_up_s(*, repeats: int = 3, cold: bool = False) -> dict:
     if not cold:
         times = times[1:]           # the first run may have filled the cache
     return {"seconds": statistics.median(times), "min": min(times), "max": max(times),
-            "repeats": repeats, "cold": cold}
+            "repeats": repeats, "cold": cold, "helpers": helpers}

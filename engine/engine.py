@@ -21,6 +21,7 @@ import numpy as np
 
 from . import body as body_mod
 from . import params as P
+from . import prebuild
 from .errors import ParameterError
 from .events import EV_FIELDS, EventBuffer
 from .instrument import Instrument
@@ -45,6 +46,7 @@ class Engine:
         self.sample_rate_hz = 0.0
         self.max_block = 0
         self.channels = 0
+        self.prebuild_status = []
         self.gparam = np.array(P.all_defaults(), dtype=np.float64)
         for key, value in instrument.params.items():
             self.gparam[P.param(key).id] = value
@@ -52,7 +54,12 @@ class Engine:
     # --- lifecycle ---------------------------------------------------------
     def activate(self, sample_rate_hz: float, max_block: int, channels: int = 2,
                  max_events: int = 1024) -> None:
-        """[main-thread, inactive] Allocate everything and warm the kernels."""
+        """[main-thread, inactive] Allocate everything and warm the kernels.
+
+        On a cold numba cache two forked helper processes compile the kernels'
+        parts side by side (``engine.prebuild``); ``prebuild_status`` then holds
+        their exit statuses (empty when none was needed).
+        """
         if self.active:
             raise ParameterError("engine is already active; deactivate() first")
         if not (isinstance(max_block, int) and 1 <= max_block <= 65536):
@@ -106,6 +113,16 @@ class Engine:
         self.max_block = max_block
         self.channels = channels
         self.max_events = max_events
+        self._kernel_arrays = (self.order, self.phys, self.coef, self.lanes, self.lane_i,
+                               self.lane_f, self.ist, self.fst, self.ctl, self.tgt, self.alpha,
+                               self.body_lanes, 1.0 / BODY_FULL_SCALE_N, 1.0 / BRIDGE_FULL_SCALE_N,
+                               self.vinfo, self.vflt, self.vparam, self.chparam, self.gparam,
+                               self.eng, self.efl, self.pmin, self.pmax, self.mix_body,
+                               self.mix_bridge, self.probe_v, self.probe_stick)
+        helpers = self._start_helpers()
+        # The helpers compile (and cache) the kernels _init_voices calls: waiting
+        # first loads them instead of compiling them a second time, alongside.
+        self.prebuild_status = helpers.wait() if helpers else []
         self._init_voices()
         self.active = True
         self._warm()
@@ -122,6 +139,23 @@ class Engine:
                                  self.lanes)
         for c in range(self.lane_i.shape[0]):
             SL.update_groups(c, self.lanes, self.lane_i, self.ist, self.ctl.shape[0])
+
+    def _start_helpers(self):
+        """On a cold numba cache, helper processes compile engine_process's parts."""
+        out = np.zeros((0, self.channels), dtype=np.float32)
+        types = prebuild.arg_types((0, out, self.no_events, 0) + self._kernel_arrays)
+        if (not prebuild.enabled() or not prebuild.cache_writable(EB.engine_process)
+                or prebuild.is_cached(EB.engine_process, types) is not False):
+            return None
+
+        def kernel(part):
+            return part, prebuild.part_types(EB.engine_process, types, part, EB.PART_OWN_TYPES)
+
+        def helper_of(part):
+            return next(k for k, plan in enumerate(EB.PREBUILD) if part in plan)
+        return prebuild.Helpers([[(kernel(p), [(kernel(q), helper_of(q))
+                                               for q in EB.PREBUILD_NEEDS.get(p, ())])
+                                  for p in plan] for plan in EB.PREBUILD])
 
     def _warm(self) -> None:
         out = np.zeros((1, self.channels), dtype=np.float32)
@@ -166,12 +200,7 @@ class Engine:
             rows, n = events, events.shape[0]
         if n > self.order.shape[0]:
             raise ParameterError(f"{n} events in one block; at most {self.order.shape[0]}")
-        EB.engine_process(frames, out, rows, n, self.order, self.phys, self.coef, self.lanes,
-                          self.lane_i, self.lane_f, self.ist, self.fst, self.ctl, self.tgt, self.alpha,
-                          self.body_lanes, 1.0 / BODY_FULL_SCALE_N, 1.0 / BRIDGE_FULL_SCALE_N,
-                          self.vinfo, self.vflt, self.vparam, self.chparam, self.gparam,
-                          self.eng, self.efl, self.pmin, self.pmax, self.mix_body,
-                          self.mix_bridge, self.probe_v, self.probe_stick)
+        EB.engine_process(frames, out, rows, n, *self._kernel_arrays)
 
     # --- parameters ---------------------------------------------------------------
     def set_param(self, key, value) -> None:

@@ -18,7 +18,15 @@ STRICT_MATH = os.environ.get("UNDERTONE_STRICT_MATH", "") not in ("", "0")
 
 FASTMATH = False if STRICT_MATH else {"reassoc", "contract"}
 
-KERNEL = dict(cache=True, nogil=True, error_model="numpy", fastmath=FASTMATH)
+# No cfunc wrapper: nothing takes a kernel's C address (the JACK callback calls
+# engine_process as compiled code).
+KERNEL = dict(cache=True, nogil=True, error_model="numpy", fastmath=FASTMATH, no_cfunc_wrapper=True)
+
+# A part of a kernel compiled (and cached) on its own so that a cold start can compile
+# parts side by side (engine.prebuild). Kernels call it; Python must not: it has no
+# Python entry point (numba would jump to a missing one), which saves compiling one
+# for its many array arguments.
+PART = dict(KERNEL, no_cpython_wrapper=True)
 
 
 def helper(fn):
@@ -30,4 +38,5 @@ def helper(fn):
     caller passes (numba types constants as literals): that and the wrappers were
     half of the cold start. Called from Python it runs as plain Python.
     """
-    return register_jitable(nogil=True, error_model="numpy", fastmath=FASTMATH)(fn)
+    return register_jitable(nogil=True, error_model="numpy", fastmath=FASTMATH,
+                            no_cpython_wrapper=True, no_cfunc_wrapper=True)(fn)

@@ -14,9 +14,9 @@ All arrays are owned by ``engine.engine.Engine``; nothing here allocates.
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, types
 
-from ._flags import KERNEL, helper
+from ._flags import KERNEL, PART, helper
 from . import string_lanes as SL
 from . import string_modal as S
 
@@ -93,6 +93,7 @@ N_EFL = 4
 
 BRIGHT_BETA_FAR = 0.25     # brightness 0: the bow this far from the bridge (beta)
 BRIGHT_BETA_NEAR = 0.03    # brightness 1: this close
+
 
 
 @helper
@@ -190,7 +191,7 @@ def _chunk_fit(key, vinfo, nvoices):
     return best
 
 
-@helper
+@njit(**PART)
 def allocate_poly(key, vinfo, nvoices):
     """An idle voice (in the chunk that fits ``key``), else the oldest released, else
     the oldest held."""
@@ -278,7 +279,7 @@ def silence_voice(v, vinfo, lanes, lane_f, body_lanes, ist, ctl):
     ist[v, S.I_DIRTY] = 1
 
 
-@helper
+@njit(**PART)
 def apply_event(ev, now, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax,
                 lanes, lane_f, body_lanes, ist, ctl):
     kind = int(ev[EV_KIND])
@@ -361,23 +362,26 @@ def sort_events(events, n, order):
 
 
 @helper
-def run_voices(start, n, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl, tgt, alpha,
-               body_lanes, body_scale, bridge_scale, vinfo, vflt, eng, mix_body, mix_bridge,
-               probe_v, probe_stick):
-    if n <= 0:
-        return
-    nv = eng[E_VOICES]
-    for c in range(lane_i.shape[0]):
-        sounding = 0
-        for lane in range(SL.LANES):
-            v = c * SL.LANES + lane
-            on = 1 if v < nv and vinfo[v, V_STATE] != IDLE else 0
-            lane_i[c, SL.LI_ON + lane] = on
-            sounding += on
-        if sounding > 0:
-            SL.process_chunk(n, start, c, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl,
-                             alpha, tgt, body_lanes, body_scale, bridge_scale, mix_body,
-                             mix_bridge, probe_v, probe_stick, vflt, VF_PEAK, nv)
+def mark_sounding(c, lane_i, vinfo, nvoices):
+    """Mark which lanes of chunk ``c`` hold a sounding string; returns how many do."""
+    sounding = 0
+    for lane in range(SL.LANES):
+        v = c * SL.LANES + lane
+        on = 1 if v < nvoices and vinfo[v, V_STATE] != IDLE else 0
+        lane_i[c, SL.LI_ON + lane] = on
+        sounding += on
+    return sounding
+
+
+@helper
+def event_offset(ev, frames):
+    """The event's sample offset, clamped into the block."""
+    off = int(ev[EV_OFFSET])
+    if off < 0:
+        off = 0
+    if off > frames - 1:
+        off = frames - 1 if frames > 0 else 0
+    return off
 
 
 @njit(**KERNEL)
@@ -391,24 +395,25 @@ def engine_process(frames, out, events, n_events, order, phys, coef, lanes, lane
     for v in range(eng[E_VOICES]):
         vflt[v, VF_PEAK] = 0.0
     sort_events(events, n_events, order)
-    pos = 0
-    for i in range(n_events):
-        ev = events[order[i]]
-        off = int(ev[EV_OFFSET])
-        if off < 0:
-            off = 0
-        if off > frames - 1:
-            off = frames - 1 if frames > 0 else 0
-        if off > pos:
-            run_voices(pos, off - pos, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl, tgt,
-                       alpha, body_lanes, body_scale, bridge_scale, vinfo, vflt, eng,
-                       mix_body, mix_bridge, probe_v, probe_stick)
-            pos = off
-        apply_event(ev, eng[E_SAMPLE] + off, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl,
-                    pmin, pmax, lanes, lane_f, body_lanes, ist, ctl)
-    run_voices(pos, frames - pos, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl, tgt, alpha,
-               body_lanes, body_scale, bridge_scale, vinfo, vflt, eng, mix_body,
-               mix_bridge, probe_v, probe_stick)
+    # The strings run from event to event; one call site for the chunks' pass keeps
+    # engine_process one compiled level above process_chunk (each level re-optimizes
+    # everything below it on a cold start).
+    nv = eng[E_VOICES]
+    pos = np.int64(0)
+    for i in range(n_events + 1):
+        end = frames if i == n_events else event_offset(events[order[i]], frames)
+        if end > pos:
+            for c in range(lane_i.shape[0]):
+                if mark_sounding(c, lane_i, vinfo, nv) > 0:
+                    SL.process_chunk(end - pos, pos, c, phys, coef, lanes, lane_i, lane_f, ist,
+                                     fst, ctl, alpha, tgt, body_lanes, body_scale, bridge_scale,
+                                     mix_body, mix_bridge, probe_v, probe_stick, vflt,
+                                     np.int64(VF_PEAK), nv)
+            pos = end
+        if i < n_events:
+            apply_event(events[order[i]], eng[E_SAMPLE] + end, tgt, vinfo, vflt, vparam,
+                        chparam, gparam, eng, efl, pmin, pmax, lanes, lane_f, body_lanes, ist,
+                        ctl)
     mix = mix_bridge if eng[E_OUTPUT] == 1 else mix_body
     for i in range(frames):
         y = S.soft_limit(mix[i])
@@ -420,3 +425,18 @@ def engine_process(frames, out, events, n_events, order, phys, coef, lanes, lane
                 and vflt[v, VF_PEAK] < efl[F_IDLE_LEVEL]):
             silence_voice(v, vinfo, lanes, lane_f, body_lanes, ist, ctl)
     eng[E_SAMPLE] += frames
+
+
+# engine_process's parts compiled on their own (kernels, not helpers), so that a cold
+# start can compile them side by side: engine.prebuild gives each list to a helper
+# process, which compiles it in order, first waiting for what it needs from the other
+# list to be in the cache. Balanced for this machine's two cores.
+PREBUILD = ((SL.retune, apply_event),
+            (SL.exponential_lanes, SL.output_lanes, silence_voice, allocate_poly,
+             SL.process_chunk))
+PREBUILD_NEEDS = {SL.process_chunk: (SL.retune,), apply_event: (silence_voice, allocate_poly)}
+# The parts' arguments are engine_process's arguments of the same name, or these,
+# which engine_process and its parts compute.
+PART_OWN_TYPES = {name: types.int64 for name in ("start", "n", "now", "c", "v", "lane", "o",
+                                                  "peak_col", "nvoices")}
+PART_OWN_TYPES.update(ev=types.float64[::1], peak=types.float64[:, ::1], key=types.float64)

@@ -28,7 +28,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ._flags import KERNEL, helper
+from ._flags import KERNEL, PART, helper
 from . import string_modal as S
 from .lanes_simd import (BODY_STRIDE, B_S0, B_S1, GROUP, LANES, LF_ALPHA, LF_BR, LF_BRIDGE,
                          LF_CGAIN, LF_CTL, LF_DIRECT, LF_GAIN, LF_GAIN_DB, LF_GAIN_TGT,
@@ -143,8 +143,8 @@ def _flush_kick(c, lane, par, mact, lanes, lane_f):
         lane_f[c, LF_KICK + lane] = 0.0
 
 
-@helper
-def _retune(v, c, lane, phys, coef, lanes, lane_i, lane_f, ist, fst, nvoices):
+@njit(**PART)
+def retune(v, c, lane, phys, coef, lanes, lane_i, lane_f, ist, fst, nvoices):
     """New coefficients for one lane: its pitch or bow position moved, or a new note."""
     old_mact = ist[v, S.I_MACT]
     # The pending kick belongs to the old mode shapes.
@@ -190,7 +190,7 @@ def _chunk_tick(c, every, phys, coef, lanes, lane_i, lane_f, ist, fst, body_lane
         beta = lane_f[c, LF_CTL + S.K_BETA * LANES + lane]
         if (ist[v, S.I_DIRTY] == 1 or abs(pitch - fst[v, S.F_PITCH]) > S.PITCH_EPS
                 or abs(beta - fst[v, S.F_BETA]) > S.BETA_EPS):
-            _retune(v, c, lane, phys, coef, lanes, lane_i, lane_f, ist, fst, nvoices)
+            retune(v, c, lane, phys, coef, lanes, lane_i, lane_f, ist, fst, nvoices)
         # dB -> linear costs a pow: only when the gain moved.
         db = lane_f[c, LF_CTL + S.K_GAIN_DB * LANES + lane]
         if db != lane_f[c, LF_GAIN_DB + lane]:
@@ -270,8 +270,8 @@ def _leave_chunk(c, lane_i, lane_f, ist, fst, ctl, peak, peak_col):
             peak[v, peak_col] = lane_f[c, LF_PEAK + lane]
 
 
-@helper
-def _output_lanes(c, o, lanes, lane_i, lane_f, body_lanes, ist, bridge_scale, body_scale,
+@njit(**PART)
+def output_lanes(c, o, lanes, lane_i, lane_f, body_lanes, ist, bridge_scale, body_scale,
                   mix_body, mix_bridge):
     """The output of one sample lane by lane: what output_pass leaves to scalar code
     (the soft limiter above its knee, a broken state)."""
@@ -298,8 +298,8 @@ def _output_lanes(c, o, lanes, lane_i, lane_f, body_lanes, ist, bridge_scale, bo
         lane_f[c, LF_PEAK + lane] = max(lane_f[c, LF_PEAK + lane], abs(ob), abs(oy))
 
 
-@helper
-def _exponential_lanes(c, phys, lane_i, lane_f):
+@njit(**PART)
+def exponential_lanes(c, phys, lane_i, lane_f):
     """The scalar friction solve for lanes on the exponential law (the bow pass does
     the hyperbolic law only), overwriting what the bow pass wrote for them."""
     for lane in range(LANES):
@@ -322,7 +322,7 @@ def _exponential_lanes(c, phys, lane_i, lane_f):
         lane_f[c, LF_SLIP + lane] = float(slipping)
 
 
-@helper
+@njit(**PART)
 def process_chunk(n, start, c, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl, alpha, tgt,
                   body_lanes, body_scale, bridge_scale, mix_body, mix_bridge,
                   probe_v, probe_stick, peak, peak_col, nvoices):
@@ -363,14 +363,14 @@ def process_chunk(n, start, c, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl,
         # From here on string_modal.process_block's sample: bow, bridge, body, output.
         bow_pass(lane_f, f_off)
         if lane_i[c, LI_EXP] > 0:
-            _exponential_lanes(c, phys, lane_i, lane_f)
+            exponential_lanes(c, phys, lane_i, lane_f)
         body_pass(n_res, body_lanes, b_off, lane_f, f_off + LF_BRIDGE, f_off + LF_DIRECT,
                   f_off + LF_YB)
         if output_pass(lane_f, f_off, bridge_scale, body_scale) == 0:
             mix_bridge[o] += lane_f[c, LF_MIX]
             mix_body[o] += lane_f[c, LF_MIX + 1]
         else:
-            _output_lanes(c, o, lanes, lane_i, lane_f, body_lanes, ist, bridge_scale,
+            output_lanes(c, o, lanes, lane_i, lane_f, body_lanes, ist, bridge_scale,
                           body_scale, mix_body, mix_bridge)
         for lane in range(LANES):
             if lane_i[c, LI_ON + lane] == 1:

@@ -1,0 +1,135 @@
+"""Cold start: helper processes compile engine_process's parts into numba's cache.
+
+What must hold: the helpers compile each part for exactly the types
+engine_process calls it with (or their work is wasted), the engine then loads
+them instead of compiling them, it renders the same samples however its kernels
+were built, a warm start starts no helper, and a failed helper costs only time.
+"""
+
+import ast
+import json
+import os
+import pathlib
+import subprocess
+import sys
+
+import pytest
+
+from engine import prebuild
+from engine.kernels import engine_block as EB
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+PARTS = [p for plan in EB.PREBUILD for p in plan]
+
+# Renders a chord on the violin (strings mode) and on a poly pad; prints what the
+# helpers did, the samples' digest, which parts the engine loaded or compiled, and
+# each part's compiled signatures beside the types prebuild predicts for it.
+PROBE = r"""
+import hashlib, json, os, sys
+import numpy as np
+from engine import presets
+from engine.engine import Engine
+from engine.events import EventBuffer
+from engine.kernels import engine_block as EB
+import engine.prebuild as PB
+if sys.argv[1] == "break-a-helper":
+    run = PB._run
+    def run_or_fail(plan, lives):
+        if plan[0][0][0] is EB.PREBUILD[0][0]:
+            os._exit(1)                          # the first helper dies at once
+        run(plan, lives)
+    PB._run = run_or_fail
+out = {}
+for name in ("violin", "poly-pad"):
+    e = Engine(presets.load_instrument(name))
+    e.activate(48000, 256, 1)
+    out.setdefault("status", e.prebuild_status)
+    ev = EventBuffer()
+    y = np.zeros((48000 // 4, 1), np.float32)
+    for i, pos in enumerate(range(0, y.shape[0], 256)):
+        ev.clear()
+        if i == 1:
+            for k, key in enumerate((43, 50, 57, 64)):
+                ev.note_on(17 * k, key, 0.8)
+        e.process(y[pos:pos + 256], ev)
+    out[name] = hashlib.sha1(y.tobytes()).hexdigest()
+    out[name + "_rms"] = float(np.sqrt(np.mean(y.astype(np.float64) ** 2)))
+types = PB.arg_types((0, np.zeros((0, 1), np.float32), e.no_events, 0) + e._kernel_arrays)
+parts = [p for plan in EB.PREBUILD for p in plan]
+out["loaded"] = {p.__name__: sum(p.stats.cache_hits.values()) for p in parts}
+out["compiled"] = {p.__name__: sum(p.stats.cache_misses.values()) for p in parts}
+out["signatures"] = {p.__name__: [str(s) for s in p.signatures] for p in parts}
+out["predicted"] = {p.__name__: str(PB.part_types(EB.engine_process, types, p, EB.PART_OWN_TYPES))
+                    for p in parts}
+out["process_cached"] = PB.is_cached(EB.engine_process, types)
+print(json.dumps(out))
+"""
+
+
+def _probe(cache_dir, mode="plain", **extra):
+    env = dict(os.environ)
+    env.pop("UNDERTONE_PREBUILD", None)
+    env.update(NUMBA_CACHE_DIR=str(cache_dir), **extra)
+    run = subprocess.run([sys.executable, "-c", PROBE, mode], cwd=ROOT, env=env,
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-2000:]
+    return json.loads(run.stdout.strip().splitlines()[-1])
+
+
+@pytest.fixture(scope="module")
+def serial(tmp_path_factory):
+    """A cold start without helpers: every part compiled in the engine's process."""
+    return _probe(tmp_path_factory.mktemp("serial"), UNDERTONE_PREBUILD="0")
+
+
+def test_each_part_is_compiled_for_the_types_prebuild_predicts(serial):
+    assert serial["status"] == []
+    for name, sigs in serial["signatures"].items():
+        # One signature, the predicted one: a call site passing other types (a
+        # literal constant, say) would compile the part again and waste the helper's work.
+        assert sigs == [serial["predicted"][name]], name
+
+
+def test_a_part_waits_only_for_parts_another_helper_compiles():
+    for part, needs in EB.PREBUILD_NEEDS.items():
+        mine = next(plan for plan in EB.PREBUILD if part in plan)
+        for need in needs:
+            assert need not in mine and any(need in plan for plan in EB.PREBUILD), need
+
+
+def test_a_cold_start_loads_the_parts_the_helpers_compiled(tmp_path, serial):
+    if not prebuild.enabled():
+        pytest.fail("this machine should run the helpers (two cores, fork, one thread)")
+    cold = _probe(tmp_path)
+    assert cold["status"] == [0, 0]
+    # engine_process's direct parts came from the cache; the engine compiled no part.
+    assert cold["loaded"]["process_chunk"] >= 1 and cold["loaded"]["apply_event"] >= 1
+    assert not any(cold["compiled"].values()), cold["compiled"]
+    assert cold["violin_rms"] > 1e-3 and cold["poly-pad_rms"] > 1e-3
+    # The same samples, bit for bit, as the engine that compiled everything itself.
+    assert (cold["violin"], cold["poly-pad"]) == (serial["violin"], serial["poly-pad"])
+
+    warm = _probe(tmp_path)
+    assert warm["status"] == [] and warm["process_cached"] is True
+    assert (warm["violin"], warm["poly-pad"]) == (serial["violin"], serial["poly-pad"])
+
+
+def test_a_failed_helper_costs_only_time(tmp_path, serial):
+    broken = _probe(tmp_path, "break-a-helper")
+    assert broken["status"] == [1, 0]
+    # What the failed helper would have compiled, the engine compiled itself.
+    assert broken["compiled"]["apply_event"] == 1
+    assert (broken["violin"], broken["poly-pad"]) == (serial["violin"], serial["poly-pad"])
+def test_no_python_code_calls_a_part():
+    """A part has no Python entry point (kernels/_flags.PART): calling one from
+    Python would jump to a missing wrapper. Only kernels may call them."""
+    names = {p.__name__ for p in PARTS if p.targetoptions.get("no_cpython_wrapper")}
+    assert names
+    for path in [*ROOT.glob("engine/*.py"), *ROOT.glob("engine/adapters/*.py"),
+                 *ROOT.glob("cli/*.py"), *ROOT.glob("benchmarks/*.py"),
+                 *ROOT.glob("tests/*.py")]:
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Call):
+                f = node.func
+                called = f.attr if isinstance(f, ast.Attribute) else getattr(f, "id", None)
+                assert called not in names, f"{path.name}:{node.lineno} calls part {called}"
