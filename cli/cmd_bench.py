@@ -110,7 +110,7 @@ def _sweep() -> list:
 def _ceilings(blocks, quick) -> list:
     rows = []
     for block in blocks:
-        r = B.polyphony_ceiling(block, seconds=0.5 if quick else 1.5, repeats=3)
+        r = B.polyphony_ceiling(block, seconds=1.0 if quick else 1.5, repeats=3)
         m = r.get("measured", {})
         rows.append({"block": block, "ceiling": r["ceiling"], "measured": m,
                      "tried": sorted(r["tried"])})

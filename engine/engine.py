@@ -113,7 +113,7 @@ class Engine:
         self.max_block = max_block
         self.channels = channels
         self.max_events = max_events
-        self._kernel_arrays = (self.order, self.phys, self.coef, self.lanes, self.lane_i,
+        self._process_args = (self.order, self.phys, self.coef, self.lanes, self.lane_i,
                                self.lane_f, self.ist, self.fst, self.ctl, self.tgt, self.alpha,
                                self.body_lanes, 1.0 / BODY_FULL_SCALE_N, 1.0 / BRIDGE_FULL_SCALE_N,
                                self.vinfo, self.vflt, self.vparam, self.chparam, self.gparam,
@@ -142,20 +142,23 @@ class Engine:
 
     def _start_helpers(self):
         """On a cold numba cache, helper processes compile engine_process's parts."""
-        out = np.zeros((0, self.channels), dtype=np.float32)
-        types = prebuild.arg_types((0, out, self.no_events, 0) + self._kernel_arrays)
-        if (not prebuild.enabled() or not prebuild.cache_writable(EB.engine_process)
-                or prebuild.is_cached(EB.engine_process, types) is not False):
+        try:
+            if not prebuild.enabled() or not prebuild.cache_writable(EB.engine_process):
+                return None
+            out = np.zeros((0, self.channels), dtype=np.float32)
+            types = prebuild.arg_types((0, out, self.no_events, 0) + self._process_args)
+            if prebuild.is_cached(EB.engine_process, types) is not False:
+                return None
+            return prebuild.Helpers(prebuild.plans(EB.engine_process, types, EB.PREBUILD,
+                                                   EB.PREBUILD_NEEDS, EB.PART_OWN_TYPES))
+        except Exception:       # they only save time: without them everything compiles here
             return None
 
-        def kernel(part):
-            return part, prebuild.part_types(EB.engine_process, types, part, EB.PART_OWN_TYPES)
-
-        def helper_of(part):
-            return next(k for k, plan in enumerate(EB.PREBUILD) if part in plan)
-        return prebuild.Helpers([[(kernel(p), [(kernel(q), helper_of(q))
-                                               for q in EB.PREBUILD_NEEDS.get(p, ())])
-                                  for p in plan] for plan in EB.PREBUILD])
+    def compile_kernels(self, channels: int = 2) -> None:
+        """[main-thread] Compile (or load) and warm every kernel activate would, without
+        activating this engine. For a caller about to start threads (a JACK client):
+        the compile helpers fork only from a process with one thread."""
+        Engine(self.instrument).activate(48000.0, 1, channels)
 
     def _warm(self) -> None:
         out = np.zeros((1, self.channels), dtype=np.float32)
@@ -200,7 +203,7 @@ class Engine:
             rows, n = events, events.shape[0]
         if n > self.order.shape[0]:
             raise ParameterError(f"{n} events in one block; at most {self.order.shape[0]}")
-        EB.engine_process(frames, out, rows, n, *self._kernel_arrays)
+        EB.engine_process(frames, out, rows, n, *self._process_args)
 
     # --- parameters ---------------------------------------------------------------
     def set_param(self, key, value) -> None:

@@ -1,19 +1,20 @@
 """A cold start compiles the engine's kernel parts side by side, in helper processes.
 
 numba compiles one function at a time, and a cold start (empty numba cache) is
-almost all compilation: about 7 s for engine_process on this machine, serially.
-engine_process's large parts (the strings' chunk pass and its rare paths, the
-event handling) are compiled on their own, so on a cold cache two helper
-processes compile them, each saving what it compiled to numba's cache. When the
-engine then compiles engine_process, numba loads the parts from the cache and
-only engine_process itself is compiled in-process.
+almost all compilation. engine_process's large parts (the strings' chunk pass and
+its rare paths, the event handling) are therefore compiled on their own: on a
+cold cache two forked helper processes compile them, each saving what it compiled
+to numba's cache, while the engine sets up. When the engine then compiles
+engine_process, numba loads the parts from the cache and only engine_process
+itself is compiled in-process.
 
-The helpers are forked, so they start with everything already imported (a fresh
-interpreter would spend 0.3 s importing numba). They only save time: a part that
-is not in the cache when engine_process is compiled (a helper failed or was
-abandoned, the cache is read-only) is compiled in-process as before, so the
-result never depends on them. ``UNDERTONE_PREBUILD=0`` turns them off; so does
-having one core, or other Python threads running (forking those is unsafe).
+The helpers are forked, so they start with everything imported (a fresh
+interpreter would spend 0.3 s importing numba); they only compile, and leave with
+os._exit. The JACK adapter compiles before it opens its client, so no helper is
+forked beside a JACK client's threads. They only save time: a part that is not in the cache when
+engine_process is compiled (a helper failed or was abandoned, the cache is
+read-only) is compiled in-process as before, so the result never depends on
+them. ``UNDERTONE_PREBUILD=0`` turns them off; so does having one core.
 """
 
 from __future__ import annotations
@@ -22,22 +23,24 @@ import inspect
 import os
 import select
 import signal
+import sys
 import threading
 import time
 
 from numba import typeof
 
-WAIT_S = 120.0       # a helper slower than this is abandoned (its parts compile in-process)
-NEED_WAIT_S = 60.0   # a part needed from the other helper and not there by then is compiled here
+WAIT_S = 60.0        # a helper slower than this is abandoned (its parts compile in-process)
 POLL_S = 0.005
+_STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
 
 
 def enabled() -> bool:
+    """Whether helpers may run here: asked for, forkable, no other Python thread (one
+    could hold a lock the child needs), two cores or more."""
     if os.environ.get("UNDERTONE_PREBUILD", "") == "0" or not hasattr(os, "fork"):
         return False
-    if threading.active_count() > 1:
-        return False
-    return len(os.sched_getaffinity(0)) >= 2
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return threading.active_count() == 1 and (cores or 1) >= 2
 
 
 def arg_types(values) -> tuple:
@@ -54,6 +57,17 @@ def part_types(entry, entry_types: tuple, part, own_types: dict) -> tuple:
     by_name = dict(zip(inspect.signature(entry.py_func).parameters, entry_types))
     by_name.update(own_types)
     return tuple(by_name[name] for name in inspect.signature(part.py_func).parameters)
+
+
+def plans(entry, entry_types: tuple, schedule, needs: dict, own_types: dict) -> list:
+    """Each helper's plan: ``schedule`` holds one tuple of parts per helper, in
+    compile order; ``needs`` maps a part to the parts it calls that another
+    helper compiles. A plan is a list of ((dispatcher, types), waits), where a
+    wait (k, i) is "until helper k has compiled its first i + 1 parts"."""
+    where = {part: (k, i) for k, parts in enumerate(schedule) for i, part in enumerate(parts)}
+    return [[((part, part_types(entry, entry_types, part, own_types)),
+              [where[q] for q in needs.get(part, ())]) for part in parts]
+            for parts in schedule]
 
 
 def cache_writable(dispatcher) -> bool:
@@ -81,49 +95,65 @@ def is_cached(dispatcher, types: tuple) -> bool | None:
 
 
 class Helpers:
-    """Forked helper processes compiling kernels into numba's cache."""
+    """Forked helper processes compiling kernels into numba's cache (see ``plans``).
 
-    def __init__(self, plans):
-        """``plans``: one list per helper of (kernel, needs) in compile order. A
-        kernel is (dispatcher, argument types); ``needs`` are (kernel, helper index):
-        kernels another helper compiles, waited for in the cache first."""
+    Helper k writes one byte to pipe k for each part it has compiled (saved to the
+    cache, index and data); its sibling reads them. When a helper exits, however
+    it exits, its pipe reads end-of-file and nobody waits for its parts any more.
+    Two helpers: each pipe has one reader.
+    """
+
+    def __init__(self, helper_plans):
         self.pids = []
-        if plans and plans[0]:
-            _share_registries(plans[0][0][0][0])
-        # Helper k holds the only write end of pipe k: when it exits, however it
-        # exits, the pipe reads end-of-file and nobody waits for its kernels any more.
-        pipes = [os.pipe() for _ in plans]
-        for k, plan in enumerate(plans):
-            pid = os.fork()
-            if pid == 0:
-                try:            # whatever happens, the child never returns into the caller
-                    for j, (_, w) in enumerate(pipes):
-                        if j != k:
-                            os.close(w)
-                    _run(plan, [r for r, _ in pipes])
-                finally:
-                    os._exit(1)
-            self.pids.append(pid)
-        for r, w in pipes:
-            os.close(r)
-            os.close(w)
+        pipes = [os.pipe() for _ in helper_plans]
+        try:
+            if helper_plans and helper_plans[0]:
+                (first, _), _ = helper_plans[0][0]
+                _share_registries(first)
+            for k, plan in enumerate(helper_plans):
+                self.pids.append(_fork(k, plan, pipes))
+        except BaseException:
+            self._stop()
+            raise
+        finally:
+            for r, w in pipes:
+                os.close(r)
+                os.close(w)
 
-    def wait(self, timeout_s: float = WAIT_S) -> list:
-        """Wait for every helper; returns their exit statuses (None: abandoned)."""
-        deadline = time.monotonic() + timeout_s
+    def wait(self, timeout_s: float | None = None) -> list:
+        """Wait for every helper (at most WAIT_S); returns their exit statuses (None:
+        abandoned)."""
+        deadline = time.monotonic() + (WAIT_S if timeout_s is None else timeout_s)
         codes = {}
-        while len(codes) < len(self.pids) and time.monotonic() < deadline:
-            for pid in self.pids:
-                if pid not in codes:
-                    done, status = os.waitpid(pid, os.WNOHANG)
-                    if done:
-                        codes[pid] = os.waitstatus_to_exitcode(status)
-            time.sleep(POLL_S)
-        for pid in self.pids:
-            if pid not in codes:
-                os.kill(pid, signal.SIGKILL)
-                os.waitpid(pid, 0)
+        try:
+            while len(codes) < len(self.pids) and time.monotonic() < deadline:
+                for pid in self.pids:
+                    if pid not in codes:
+                        code = _exit_code(pid)
+                        if code is not None:
+                            codes[pid] = code
+                time.sleep(POLL_S)
+        finally:
+            self._stop(keep=codes)
         return [codes.get(pid) for pid in self.pids]
+
+    def _stop(self, keep=()) -> None:
+        """Kill and reap every helper not in ``keep`` (already reaped)."""
+        for pid in self.pids:
+            if pid not in keep:
+                try:
+                    os.kill(pid, signal.SIGKILL)
+                    os.waitpid(pid, 0)
+                except (ProcessLookupError, ChildProcessError):
+                    pass
+
+
+def _exit_code(pid: int) -> int | None:
+    try:
+        done, status = os.waitpid(pid, os.WNOHANG)
+    except ChildProcessError:         # reaped elsewhere (SIGCHLD ignored)
+        return -1
+    return os.waitstatus_to_exitcode(status) if done else None
 
 
 def _share_registries(dispatcher) -> None:
@@ -136,17 +166,63 @@ def _share_registries(dispatcher) -> None:
         pass
 
 
-def _gone(read_end) -> bool:
-    """Whether the helper holding this pipe's write end has exited (end-of-file)."""
-    return bool(select.select([read_end], [], [], 0)[0]) and os.read(read_end, 1) == b""
+def _fork(k: int, plan, pipes) -> int:
+    """Start helper ``k``; in the child, run its plan and never return to the caller."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    # No Ctrl-C between the fork and the child's own handlers: a KeyboardInterrupt
+    # raised there would run the caller's code in the child.
+    blocked = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+    try:
+        pid = os.fork()
+        if pid == 0:
+            try:
+                for sig in _STOP_SIGNALS:       # the caller's handlers are not ours
+                    signal.signal(sig, signal.SIG_DFL)
+                signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
+                reads = {}
+                for j, (r, w) in enumerate(pipes):
+                    if j == k:
+                        os.close(r)
+                    else:
+                        os.close(w)
+                        reads[j] = r
+                _run(plan, pipes[k][1], reads)
+                os._exit(0)
+            except BaseException as exc:
+                print(f"undertone: compile helper {k} failed ({type(exc).__name__}: {exc}); "
+                      f"the engine compiles its parts itself", file=sys.stderr, flush=True)
+            finally:
+                os._exit(1)
+        return pid
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
 
 
-def _run(plan, lives) -> None:
-    """A helper's life: compile its plan, then leave without the parent's exit handlers."""
-    for (dispatcher, types), needs in plan:
-        deadline = time.monotonic() + NEED_WAIT_S
-        while (time.monotonic() < deadline
-               and not all(is_cached(d, t) or _gone(lives[k]) for (d, t), k in needs)):
-            time.sleep(POLL_S)
+def _run(plan, done_fd: int, reads: dict) -> None:
+    """Compile the plan in order, reporting each part; wait for what others compile."""
+    counts = {j: 0 for j in reads}
+    gone = set()
+    deadline = time.monotonic() + WAIT_S
+    for (dispatcher, types), waits in plan:
+        while (not all(counts[j] > i or j in gone for j, i in waits)
+               and time.monotonic() < deadline):
+            _read_progress(reads, counts, gone)
         dispatcher.compile(types)
-    os._exit(0)
+        try:
+            os.write(done_fd, b".")
+        except BrokenPipeError:       # the other helper is done: nobody waits for this
+            pass
+
+
+def _read_progress(reads: dict, counts: dict, gone: set) -> None:
+    """Count the parts other helpers report (blocks up to POLL_S)."""
+    live = [reads[j] for j in reads if j not in gone]
+    ready = select.select(live, [], [], POLL_S)[0] if live else []
+    for j, fd in reads.items():
+        if fd in ready:
+            data = os.read(fd, 64)
+            if data:
+                counts[j] += len(data)
+            else:
+                gone.add(j)

@@ -15,7 +15,6 @@ import sys
 
 import pytest
 
-from engine import prebuild
 from engine.kernels import engine_block as EB
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -34,11 +33,13 @@ from engine.kernels import engine_block as EB
 import engine.prebuild as PB
 if sys.argv[1] == "break-a-helper":
     run = PB._run
-    def run_or_fail(plan, lives):
+    def run_or_fail(plan, done_fd, reads):
         if plan[0][0][0] is EB.PREBUILD[0][0]:
             os._exit(1)                          # the first helper dies at once
-        run(plan, lives)
+        run(plan, done_fd, reads)
     PB._run = run_or_fail
+    # Were the other helper to miss that, it would wait out this and the test's timeout.
+    PB.WAIT_S = 3600.0
 out = {}
 for name in ("violin", "poly-pad"):
     e = Engine(presets.load_instrument(name))
@@ -54,7 +55,7 @@ for name in ("violin", "poly-pad"):
         e.process(y[pos:pos + 256], ev)
     out[name] = hashlib.sha1(y.tobytes()).hexdigest()
     out[name + "_rms"] = float(np.sqrt(np.mean(y.astype(np.float64) ** 2)))
-types = PB.arg_types((0, np.zeros((0, 1), np.float32), e.no_events, 0) + e._kernel_arrays)
+types = PB.arg_types((0, np.zeros((0, 1), np.float32), e.no_events, 0) + e._process_args)
 parts = [p for plan in EB.PREBUILD for p in plan]
 out["loaded"] = {p.__name__: sum(p.stats.cache_hits.values()) for p in parts}
 out["compiled"] = {p.__name__: sum(p.stats.cache_misses.values()) for p in parts}
@@ -71,7 +72,7 @@ def _probe(cache_dir, mode="plain", **extra):
     env.pop("UNDERTONE_PREBUILD", None)
     env.update(NUMBA_CACHE_DIR=str(cache_dir), **extra)
     run = subprocess.run([sys.executable, "-c", PROBE, mode], cwd=ROOT, env=env,
-                         capture_output=True, text=True, timeout=600)
+                         capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr[-2000:]
     return json.loads(run.stdout.strip().splitlines()[-1])
 
@@ -98,8 +99,6 @@ def test_a_part_waits_only_for_parts_another_helper_compiles():
 
 
 def test_a_cold_start_loads_the_parts_the_helpers_compiled(tmp_path, serial):
-    if not prebuild.enabled():
-        pytest.fail("this machine should run the helpers (two cores, fork, one thread)")
     cold = _probe(tmp_path)
     assert cold["status"] == [0, 0]
     # engine_process's direct parts came from the cache; the engine compiled no part.
@@ -120,16 +119,41 @@ def test_a_failed_helper_costs_only_time(tmp_path, serial):
     # What the failed helper would have compiled, the engine compiled itself.
     assert broken["compiled"]["apply_event"] == 1
     assert (broken["violin"], broken["poly-pad"]) == (serial["violin"], serial["poly-pad"])
+
+
+def _kernel_parts() -> set:
+    """Names of every kernel compiled without a Python entry point (_flags.PART)."""
+    import importlib
+    names = set()
+    for path in (ROOT / "engine" / "kernels").glob("*.py"):
+        module = importlib.import_module(f"engine.kernels.{path.stem}")
+        for name, obj in vars(module).items():
+            if getattr(obj, "targetoptions", {}).get("no_cpython_wrapper"):
+                names.add(name)
+    return names
+
+
+def _python_calls(tree):
+    """Calls made by Python code: compiled functions (decorated) are skipped."""
+    stack = [tree]
+    while stack:
+        node = stack.pop()
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.decorator_list:
+            continue
+        if isinstance(node, ast.Call):
+            yield node
+        stack.extend(ast.iter_child_nodes(node))
+
+
 def test_no_python_code_calls_a_part():
-    """A part has no Python entry point (kernels/_flags.PART): calling one from
-    Python would jump to a missing wrapper. Only kernels may call them."""
-    names = {p.__name__ for p in PARTS if p.targetoptions.get("no_cpython_wrapper")}
-    assert names
-    for path in [*ROOT.glob("engine/*.py"), *ROOT.glob("engine/adapters/*.py"),
-                 *ROOT.glob("cli/*.py"), *ROOT.glob("benchmarks/*.py"),
-                 *ROOT.glob("tests/*.py")]:
-        for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.Call):
-                f = node.func
-                called = f.attr if isinstance(f, ast.Attribute) else getattr(f, "id", None)
-                assert called not in names, f"{path.name}:{node.lineno} calls part {called}"
+    """A part has no Python entry point: calling one from Python would jump to a
+    missing wrapper. Only compiled code may call them."""
+    parts = _kernel_parts()
+    assert {p.__name__ for p in PARTS if p.targetoptions.get("no_cpython_wrapper")} <= parts
+    for path in ROOT.rglob("*.py"):
+        if ".venv" in path.parts:
+            continue
+        for node in _python_calls(ast.parse(path.read_text())):
+            f = node.func
+            called = f.attr if isinstance(f, ast.Attribute) else getattr(f, "id", None)
+            assert called not in parts, f"{path}:{node.lineno} calls part {called}"

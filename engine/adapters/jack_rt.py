@@ -615,6 +615,8 @@ class JackStream:
         self.engine = engine
         self.connect_to_system = bool(connect_to_system)
         self._jack = N.load_libjack()
+        if not engine.active:
+            engine.compile_kernels(channels=2)     # before the client's threads exist
         status = ctypes.c_int(0)
         client = N.open_client(self._jack, client_name.encode(), N.JACK_NO_START_SERVER,
                                              ctypes.byref(status))

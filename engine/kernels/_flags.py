@@ -22,15 +22,15 @@ FASTMATH = False if STRICT_MATH else {"reassoc", "contract"}
 # engine_process as compiled code).
 KERNEL = dict(cache=True, nogil=True, error_model="numpy", fastmath=FASTMATH, no_cfunc_wrapper=True)
 
-# A part of a kernel compiled (and cached) on its own so that a cold start can compile
+# A part of a kernel, compiled (and cached) on its own so that a cold start can compile
 # parts side by side (engine.prebuild). Kernels call it; Python must not: it has no
 # Python entry point (numba would jump to a missing one), which saves compiling one
-# for its many array arguments.
+# for its many array arguments (tests/test_prebuild.py checks no Python code calls one).
 PART = dict(KERNEL, no_cpython_wrapper=True)
 
 
 def helper(fn):
-    """A kernel's part, compiled into each kernel that calls it (same flags as KERNEL).
+    """A piece of a kernel, compiled into each kernel that calls it (KERNEL's flags).
 
     Not an entry point: no Python wrapper and no cache files of its own (its code is
     cached inside its callers), and one compilation for int64 arguments where a
@@ -39,4 +39,4 @@ def helper(fn):
     half of the cold start. Called from Python it runs as plain Python.
     """
     return register_jitable(nogil=True, error_model="numpy", fastmath=FASTMATH,
-                            no_cpython_wrapper=True, no_cfunc_wrapper=True)(fn)
+                            no_cfunc_wrapper=True)(fn)

@@ -95,7 +95,6 @@ BRIGHT_BETA_FAR = 0.25     # brightness 0: the bow this far from the bridge (bet
 BRIGHT_BETA_NEAR = 0.03    # brightness 1: this close
 
 
-
 @helper
 def effective(v, pid, vinfo, vparam, chparam, gparam):
     """A parameter's value for voice v: note scope, else channel scope, else global."""
@@ -427,10 +426,10 @@ def engine_process(frames, out, events, n_events, order, phys, coef, lanes, lane
     eng[E_SAMPLE] += frames
 
 
-# engine_process's parts compiled on their own (kernels, not helpers), so that a cold
-# start can compile them side by side: engine.prebuild gives each list to a helper
-# process, which compiles it in order, first waiting for what it needs from the other
-# list to be in the cache. Balanced for this machine's two cores.
+# engine_process's parts compiled on their own (_flags.PART, not helpers), so that a
+# cold start can compile them side by side: engine.prebuild gives each tuple to a
+# helper process, which compiles it in order, first waiting for what it needs from
+# the other. Split so that the two take about as long.
 PREBUILD = ((SL.retune, apply_event),
             (SL.exponential_lanes, SL.output_lanes, silence_voice, allocate_poly,
              SL.process_chunk))
