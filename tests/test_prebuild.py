@@ -91,11 +91,40 @@ def test_each_part_is_compiled_for_the_types_prebuild_predicts(serial):
         assert sigs == [serial["predicted"][name]], name
 
 
-def test_a_part_waits_only_for_parts_another_helper_compiles():
-    for part, needs in EB.PREBUILD_NEEDS.items():
-        mine = next(plan for plan in EB.PREBUILD if part in plan)
-        for need in needs:
-            assert need not in mine and any(need in plan for plan in EB.PREBUILD), need
+def _kernel_functions() -> dict:
+    """Every function defined in engine/kernels, by name (njit, helper or Python)."""
+    import importlib
+    import types
+    found = {}
+    for path in (ROOT / "engine" / "kernels").glob("*.py"):
+        module = importlib.import_module(f"engine.kernels.{path.stem}")
+        for name, obj in vars(module).items():
+            fn = getattr(obj, "py_func", obj)
+            if isinstance(fn, types.FunctionType) and fn.__module__ == module.__name__:
+                found.setdefault(name, []).append(obj)
+    return found
+
+
+def _reachable(fn, functions, seen=None) -> set:
+    """The kernel functions ``fn`` can call, directly or through others (by name)."""
+    seen = set() if seen is None else seen
+    for name in getattr(fn, "py_func", fn).__code__.co_names:
+        for callee in functions.get(name, ()):
+            if callee not in seen:
+                seen.add(callee)
+                _reachable(callee, functions, seen)
+    return seen
+
+
+def test_each_part_waits_for_exactly_the_parts_it_calls_from_the_other_helper():
+    """A missing wait compiles the other helper's part a second time (or loads it
+    half-written); a needless one idles a core."""
+    functions = _kernel_functions()
+    for plan in EB.PREBUILD:
+        for part in plan:
+            others = {q for other in EB.PREBUILD if other is not plan for q in other}
+            calls = _reachable(part, functions) & others
+            assert calls == set(EB.PREBUILD_NEEDS.get(part, ())), part.__name__
 
 
 def test_a_cold_start_loads_the_parts_the_helpers_compiled(tmp_path, serial):
