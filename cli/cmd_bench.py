@@ -39,6 +39,10 @@ def run(args) -> int:
     report["warm_start"] = B.start_up_s(repeats=3)
     _say(f"warm start  {report['warm_start']['seconds']:.2f} s to the first block "
          f"(median of 3, {report['warm_start']['min']:.2f}-{report['warm_start']['max']:.2f} s)")
+    report["parallel"] = B.parallel_cores()
+    _say(f"parallel    two busy processes got {report['parallel']['cores']:.2f} cores' worth "
+         f"(one alone {report['parallel']['solo_s']:.2f} s, two at once "
+         f"{report['parallel']['together_s']:.2f} s each)")
     report["cold_start"] = B.start_up_s(repeats=1 if args.quick else 3, cold=True)
     _say(f"cold start  {_start_text(report['cold_start'])} (empty numba cache, compile helpers)")
     if not args.quick:
@@ -178,6 +182,11 @@ def markdown(report: dict) -> str:
     if "cold_start" in report:
         out.append(f"- cold (empty cache, two compile helpers): "
                    f"{_start_text(report['cold_start'])}")
+    if "parallel" in report:
+        par = report["parallel"]
+        out.append(f"- while measuring, two busy processes got {par['cores']:.2f} cores' worth "
+                   f"(one alone {par['solo_s']:.2f} s, two at once {par['together_s']:.2f} s "
+                   f"each): the helpers' gain depends on it")
     if "cold_start_serial" in report:
         out.append(f"- cold (empty cache, helpers off: `UNDERTONE_PREBUILD=0`): "
                    f"{_start_text(report['cold_start_serial'])}")

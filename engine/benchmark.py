@@ -213,3 +213,27 @@ def start_up_s(*, repeats: int = 3, cold: bool = False, helpers: bool = True) ->
         times = times[1:]           # the first run may have filled the cache
     return {"seconds": statistics.median(times), "min": min(times), "max": max(times),
             "repeats": repeats, "cold": cold, "helpers": helpers}
+
+
+SPIN_SCRIPT = """
+import time
+t = time.perf_counter()
+x = 0
+for i in range(%d):
+    x += i
+print(time.perf_counter() - t)
+"""
+
+
+def parallel_cores(*, loops: int = 6_000_000, repeats: int = 3) -> dict:
+    """How many cores' worth of work two busy processes get at once: 2.0 on two free
+    cores, less on a shared host. The cold start's compile helpers need it (a cold
+    start figure means little without it)."""
+    def spin(copies: int) -> float:
+        procs = [subprocess.Popen([sys.executable, "-c", SPIN_SCRIPT % loops],
+                                  stdout=subprocess.PIPE, text=True) for _ in range(copies)]
+        return statistics.mean(float(p.communicate()[0]) for p in procs)
+
+    solo = statistics.median(spin(1) for _ in range(repeats))
+    both = statistics.median(spin(2) for _ in range(repeats))
+    return {"cores": 2.0 * solo / both, "solo_s": solo, "together_s": both, "repeats": repeats}

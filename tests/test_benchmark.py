@@ -46,3 +46,11 @@ def test_memory_is_counted_per_voice():
     assert m["voices"] == 4 and m["bytes_per_voice"] * 4 <= m["bytes"]
     bigger = B.memory_bytes(B.poly_engine(8, 128))
     assert bigger["bytes"] > m["bytes"]
+
+
+def test_parallel_cores_is_a_core_count_the_machine_can_have():
+    # Two processes can never do more than two cores' work, nor less than one
+    # core's (each at least waits its turn); an inverted ratio would read above 2.
+    par = B.parallel_cores(loops=2_000_000, repeats=1)
+    assert par["solo_s"] > 0 and par["together_s"] >= 0.5 * par["solo_s"]
+    assert 0.8 <= par["cores"] <= 2.2, par
