@@ -141,7 +141,7 @@ def compose(v, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax):
     tgt[v, P_CONTACT] = contact
     tgt[v, P_GAIN] = effective(v, P_GAIN, vinfo, vparam, chparam, gparam)
     for c in range(S.N_CTL):
-        tgt[v, c] = min(max(tgt[v, c], pmin[c]), pmax[c])
+        tgt[v, c] = S.clamp(tgt[v, c], pmin[c], pmax[c])
 
 
 @helper
@@ -176,12 +176,16 @@ def _chunk_fit(key, vinfo, nvoices):
     for c in range((nvoices + SL.LANES - 1) // SL.LANES):
         free = -1
         lowest = 1e9
-        for v in range(c * SL.LANES, min((c + 1) * SL.LANES, nvoices)):
+        end = (c + 1) * SL.LANES
+        if nvoices < end:
+            end = nvoices
+        for v in range(c * SL.LANES, end):
             if vinfo[v, V_STATE] == IDLE:
                 if free < 0:
                     free = v
             else:
-                lowest = min(lowest, vinfo[v, V_KEY])
+                if vinfo[v, V_KEY] < lowest:
+                    lowest = vinfo[v, V_KEY]
         if free < 0:
             continue
         cost = OPEN_CHUNK_SEMITONES if lowest == 1e9 else abs(key - lowest)
@@ -262,7 +266,7 @@ def start_note(v, ev, now, vinfo, vflt, vparam, eng):
     vinfo[v, V_CHANNEL] = int(ev[EV_CHANNEL])
     vinfo[v, V_SERIAL] = eng[E_SERIAL]
     vinfo[v, V_START] = now
-    vflt[v, VF_VELOCITY] = min(max(ev[EV_VALUE], 0.0), 1.0)
+    vflt[v, VF_VELOCITY] = S.clamp(ev[EV_VALUE], 0.0, 1.0)
     vflt[v, VF_PRESSURE] = -1.0
     vflt[v, VF_BRIGHT] = -1.0
     vflt[v, VF_TUNING] = 0.0
@@ -307,7 +311,7 @@ def apply_event(ev, now, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pm
         pid = int(ev[EV_PARAM])
         if pid < 0 or pid >= gparam.shape[0]:
             return
-        value = min(max(ev[EV_VALUE], pmin[pid]), pmax[pid])
+        value = S.clamp(ev[EV_VALUE], pmin[pid], pmax[pid])
         note_id = int(ev[EV_NOTE_ID])
         ch = int(ev[EV_CHANNEL])
         if note_id >= 0:
@@ -330,11 +334,11 @@ def apply_event(ev, now, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pm
             return
         e = int(ev[EV_PARAM])
         if e == EXPR_PRESSURE:
-            vflt[v, VF_PRESSURE] = min(max(ev[EV_VALUE], 0.0), 1.0)
+            vflt[v, VF_PRESSURE] = S.clamp(ev[EV_VALUE], 0.0, 1.0)
         elif e == EXPR_BRIGHTNESS:
-            vflt[v, VF_BRIGHT] = min(max(ev[EV_VALUE], 0.0), 1.0)
+            vflt[v, VF_BRIGHT] = S.clamp(ev[EV_VALUE], 0.0, 1.0)
         elif e == EXPR_TUNING:
-            vflt[v, VF_TUNING] = min(max(ev[EV_VALUE], -48.0), 48.0)
+            vflt[v, VF_TUNING] = S.clamp(ev[EV_VALUE], -48.0, 48.0)
         compose(v, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax)
     elif kind == ALL_NOTES_OFF or kind == ALL_SOUND_OFF:
         ch = int(ev[EV_CHANNEL])

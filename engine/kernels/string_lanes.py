@@ -107,9 +107,11 @@ def update_groups(c, lanes, lane_i, ist, nvoices):
     for lane in range(LANES):
         v = c * LANES + lane
         if v < nvoices and lane_i[c, LI_ON + lane] == 1:
-            widest = max(widest, ist[v, S.I_MACT])
+            if ist[v, S.I_MACT] > widest:
+                widest = ist[v, S.I_MACT]
     groups = (widest + GROUP - 1) // GROUP
-    lane_i[c, LI_GROUPS] = min(groups, lanes.shape[1] // (GROUP * MODE_STRIDE))
+    room = lanes.shape[1] // (GROUP * MODE_STRIDE)
+    lane_i[c, LI_GROUPS] = room if room < groups else groups
 
 
 @helper
@@ -152,7 +154,7 @@ def retune(v, c, lane, phys, coef, lanes, lane_i, lane_f, ist, fst, nvoices):
     S.update_modes(phys[v], coef[v], ist[v], fst[v], lane_f[c, LF_CTL + S.K_PITCH * LANES + lane],
                    lane_f[c, LF_CTL + S.K_BETA * LANES + lane])
     mact = ist[v, S.I_MACT]
-    load_coefficients(c, lane, max(mact, old_mact), coef[v], lanes)
+    load_coefficients(c, lane, old_mact if old_mact > mact else mact, coef[v], lanes)
     _zero_modes(c, lane, mact, old_mact, lanes)      # modes a rising note drops
     ist[v, S.I_DIRTY] = 0
     if mact != old_mact:
@@ -295,7 +297,12 @@ def output_lanes(c, o, lanes, lane_i, lane_f, body_lanes, ist, bridge_scale, bod
         oy = S.soft_limit(gain * body_scale * yb)
         mix_bridge[o] += ob
         mix_body[o] += oy
-        lane_f[c, LF_PEAK + lane] = max(lane_f[c, LF_PEAK + lane], abs(ob), abs(oy))
+        peak = lane_f[c, LF_PEAK + lane]
+        if abs(ob) > peak:
+            peak = abs(ob)
+        if abs(oy) > peak:
+            peak = abs(oy)
+        lane_f[c, LF_PEAK + lane] = peak
 
 
 @njit(**PART)
@@ -307,7 +314,7 @@ def exponential_lanes(c, phys, lane_i, lane_f):
         if lane_i[c, LI_ON + lane] == 0 or int(phys[v, S.P_LAW]) != S.LAW_EXPONENTIAL:
             continue
         vfree = lane_f[c, LF_VF + lane] * lane_f[c, LF_HALF_FS + lane]
-        contact = min(max(lane_f[c, LF_CTL + S.K_CONTACT * LANES + lane], 0.0), 1.0)
+        contact = S.clamp(lane_f[c, LF_CTL + S.K_CONTACT * LANES + lane], 0.0, 1.0)
         force = lane_f[c, LF_CTL + S.K_FORCE * LANES + lane] * contact
         y = lane_f[c, LF_Y + lane]
         f_str, sticking, slipping = S.friction_force(

@@ -37,7 +37,7 @@ import math
 
 from numba import njit
 
-from ._flags import KERNEL
+from ._flags import KERNEL, helper
 
 # --- phys: per-string constants (float64) -------------------------------------
 P_LEN = 0          # open vibrating length (bridge to nut), m
@@ -130,7 +130,9 @@ def update_modes(phys, coef, ist, fst, pitch_st, beta_open):
     f1 = phys[P_F1] * length0 / length
     inharm = phys[P_B] * (length0 / length) ** 2
     x_bow = beta_open * length0
-    beta_eff = min(x_bow / length, phys[P_BETA_MAX])
+    beta_eff = x_bow / length
+    if phys[P_BETA_MAX] < beta_eff:
+        beta_eff = phys[P_BETA_MAX]
     k = 1.0 / phys[P_FS]
     tension = phys[P_TENSION]
     mu = phys[P_MU]
@@ -201,7 +203,9 @@ def friction_force(dv_free, admittance, force_n, mu_s, mu_d, v0, law, slipping):
         gmin = xmin - w + a * (mu_d + dmu * math.exp(-xmin / v0))
         slip_ok = gmin <= 0.0
         if slip_ok:
-            x = max(w - a * mu_d, 0.0)
+            x = w - a * mu_d
+            if 0.0 > x:
+                x = 0.0
             for _ in range(12):
                 e = dmu * math.exp(-x / v0)
                 g = x - w + a * (mu_d + e)
@@ -225,6 +229,15 @@ def friction_force(dv_free, admittance, force_n, mu_s, mu_d, v0, law, slipping):
     if can_stick and not (slipping == 1 and slip_ok):
         return -dv_free / admittance, 1, 0
     return -s * mu * force_n, 0, 1
+
+
+@helper
+def clamp(x, lo, hi):
+    """min(max(x, lo), hi), with the builtins' comparisons. Kernels write min and max
+    out: numba compiles an implementation of each for every argument type, in
+    every process, which was a tenth of a cold start's compile helpers' time."""
+    x = lo if lo > x else x
+    return hi if hi < x else x
 
 
 @njit(**KERNEL)
@@ -290,7 +303,7 @@ def process_block(n, phys, coef, q, ist, fst, ctl, alpha, targets, t_base, t_str
             br += coef[C_W, j] * t
             q[old, j] = t
         vfree = vf * inv2k
-        force = ctl[K_FORCE] * min(max(ctl[K_CONTACT], 0.0), 1.0)
+        force = ctl[K_FORCE] * clamp(ctl[K_CONTACT], 0.0, 1.0)
         vbow = ctl[K_SPEED]
         f_str, sticking, slipping = friction_force(
             vfree - vbow, fst[F_Y], force, mu_s, mu_d, v0, law, ist[I_SLIPPING])
@@ -326,7 +339,10 @@ def process_block(n, phys, coef, q, ist, fst, ctl, alpha, targets, t_base, t_str
         else:
             out_bridge[o] = ob
             out_body[o] = oy
-        peak = max(peak, abs(ob), abs(oy))
+        if abs(ob) > peak:
+            peak = abs(ob)
+        if abs(oy) > peak:
+            peak = abs(oy)
         probe_v[o] = vfree + fst[F_Y] * f_str
         probe_stick[o] = sticking
         if snap_every > 0 and ist[I_COUNTER] % snap_every == 0 and ist[I_SNAP] < snap.shape[0]:
