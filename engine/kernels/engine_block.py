@@ -261,9 +261,9 @@ def start_note(v, ev, now, vinfo, vflt, vparam, eng):
     was = vinfo[v, V_STATE]
     eng[E_SERIAL] += 1
     vinfo[v, V_STATE] = HELD
-    vinfo[v, V_NOTE_ID] = int(ev[EV_NOTE_ID])
-    vinfo[v, V_KEY] = int(ev[EV_KEY])
-    vinfo[v, V_CHANNEL] = int(ev[EV_CHANNEL])
+    vinfo[v, V_NOTE_ID] = np.int64(ev[EV_NOTE_ID])
+    vinfo[v, V_KEY] = np.int64(ev[EV_KEY])
+    vinfo[v, V_CHANNEL] = np.int64(ev[EV_CHANNEL])
     vinfo[v, V_SERIAL] = eng[E_SERIAL]
     vinfo[v, V_START] = now
     vflt[v, VF_VELOCITY] = S.clamp(ev[EV_VALUE], 0.0, 1.0)
@@ -285,7 +285,7 @@ def silence_voice(v, vinfo, lanes, lane_f, body_lanes, ist, ctl):
 @njit(**PART)
 def apply_event(ev, now, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax,
                 lanes, lane_f, body_lanes, ist, ctl):
-    kind = int(ev[EV_KIND])
+    kind = np.int64(ev[EV_KIND])
     nv = eng[E_VOICES]
     if kind == NOTE_ON:
         if eng[E_MODE] == MODE_POLY:
@@ -303,17 +303,17 @@ def apply_event(ev, now, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pm
             ctl[v, P_CONTACT] = 0.0
             ist[v, S.I_DIRTY] = 1
     elif kind == NOTE_OFF:
-        v = find_note(int(ev[EV_NOTE_ID]), int(ev[EV_CHANNEL]), int(ev[EV_KEY]), vinfo, HELD)
+        v = find_note(np.int64(ev[EV_NOTE_ID]), np.int64(ev[EV_CHANNEL]), np.int64(ev[EV_KEY]), vinfo, HELD)
         if v >= 0:
             vinfo[v, V_STATE] = RELEASED
             compose(v, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax)
     elif kind == PARAM:
-        pid = int(ev[EV_PARAM])
+        pid = np.int64(ev[EV_PARAM])
         if pid < 0 or pid >= gparam.shape[0]:
             return
         value = S.clamp(ev[EV_VALUE], pmin[pid], pmax[pid])
-        note_id = int(ev[EV_NOTE_ID])
-        ch = int(ev[EV_CHANNEL])
+        note_id = np.int64(ev[EV_NOTE_ID])
+        ch = np.int64(ev[EV_CHANNEL])
         if note_id >= 0:
             v = find_note(note_id, -1, -1, vinfo, HELD)
             if v < 0:
@@ -329,10 +329,10 @@ def apply_event(ev, now, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pm
             if vinfo[v, V_STATE] != IDLE:
                 compose(v, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax)
     elif kind == EXPRESSION:
-        v = find_note(int(ev[EV_NOTE_ID]), int(ev[EV_CHANNEL]), int(ev[EV_KEY]), vinfo, HELD)
+        v = find_note(np.int64(ev[EV_NOTE_ID]), np.int64(ev[EV_CHANNEL]), np.int64(ev[EV_KEY]), vinfo, HELD)
         if v < 0:
             return
-        e = int(ev[EV_PARAM])
+        e = np.int64(ev[EV_PARAM])
         if e == EXPR_PRESSURE:
             vflt[v, VF_PRESSURE] = S.clamp(ev[EV_VALUE], 0.0, 1.0)
         elif e == EXPR_BRIGHTNESS:
@@ -341,7 +341,7 @@ def apply_event(ev, now, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pm
             vflt[v, VF_TUNING] = S.clamp(ev[EV_VALUE], -48.0, 48.0)
         compose(v, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax)
     elif kind == ALL_NOTES_OFF or kind == ALL_SOUND_OFF:
-        ch = int(ev[EV_CHANNEL])
+        ch = np.int64(ev[EV_CHANNEL])
         for v in range(nv):
             if vinfo[v, V_STATE] == IDLE or (ch >= 0 and vinfo[v, V_CHANNEL] != ch):
                 continue
@@ -379,7 +379,7 @@ def mark_sounding(c, lane_i, vinfo, nvoices):
 @helper
 def event_offset(ev, frames):
     """The event's sample offset, clamped into the block."""
-    off = int(ev[EV_OFFSET])
+    off = np.int64(ev[EV_OFFSET])
     if off < 0:
         off = 0
     if off > frames - 1:

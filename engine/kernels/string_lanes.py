@@ -246,7 +246,7 @@ def _enter_chunk(c, phys, lanes, lane_i, lane_f, ist, fst, ctl, alpha, tgt, peak
         if on == 1:
             if ist[v, S.I_DIRTY] == 1:
                 dirty = 1
-            if int(phys[v, S.P_LAW]) == S.LAW_EXPONENTIAL:
+            if np.int64(phys[v, S.P_LAW]) == S.LAW_EXPONENTIAL:
                 n_exp += 1
             else:
                 lane_f[c, LF_SOLVE + lane] = 1.0
@@ -267,7 +267,7 @@ def _leave_chunk(c, lane_i, lane_f, ist, fst, ctl, peak, peak_col):
         if lane_i[c, LI_ON + lane] == 1:
             v = c * LANES + lane
             _sync_controls(v, c, lane, lane_f, ctl)
-            ist[v, S.I_SLIPPING] = int(lane_f[c, LF_SLIP + lane])
+            ist[v, S.I_SLIPPING] = np.int64(lane_f[c, LF_SLIP + lane])
             fst[v, S.F_GAIN] = lane_f[c, LF_GAIN + lane]
             peak[v, peak_col] = lane_f[c, LF_PEAK + lane]
 
@@ -311,7 +311,7 @@ def exponential_lanes(c, phys, lane_i, lane_f):
     the hyperbolic law only), overwriting what the bow pass wrote for them."""
     for lane in range(LANES):
         v = c * LANES + lane
-        if lane_i[c, LI_ON + lane] == 0 or int(phys[v, S.P_LAW]) != S.LAW_EXPONENTIAL:
+        if lane_i[c, LI_ON + lane] == 0 or np.int64(phys[v, S.P_LAW]) != S.LAW_EXPONENTIAL:
             continue
         vfree = lane_f[c, LF_VF + lane] * lane_f[c, LF_HALF_FS + lane]
         contact = S.clamp(lane_f[c, LF_CTL + S.K_CONTACT * LANES + lane], 0.0, 1.0)
@@ -320,7 +320,7 @@ def exponential_lanes(c, phys, lane_i, lane_f):
         f_str, sticking, slipping = S.friction_force(
             vfree - lane_f[c, LF_CTL + S.K_SPEED * LANES + lane], y, force,
             lane_f[c, LF_MUS + lane], lane_f[c, LF_MUD + lane], lane_f[c, LF_V0 + lane],
-            int(phys[v, S.P_LAW]), int(lane_f[c, LF_SLIP + lane]))
+            np.int64(phys[v, S.P_LAW]), np.int64(lane_f[c, LF_SLIP + lane]))
         g = lane_f[c, LF_CGAIN + lane] * f_str
         lane_f[c, LF_KICK + lane] = g
         lane_f[c, LF_BRIDGE + lane] = lane_f[c, LF_BR + lane] + g * lane_f[c, LF_SWPHI + lane]
@@ -382,5 +382,5 @@ def process_chunk(n, start, c, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl,
         for lane in range(LANES):
             if lane_i[c, LI_ON + lane] == 1:
                 probe_v[base + lane, o] = lane_f[c, LF_VEL + lane]
-                probe_stick[base + lane, o] = int(lane_f[c, LF_STICK + lane])
+                probe_stick[base + lane, o] = np.int64(lane_f[c, LF_STICK + lane])
     _leave_chunk(c, lane_i, lane_f, ist, fst, ctl, peak, peak_col)

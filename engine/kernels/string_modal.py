@@ -233,9 +233,10 @@ def friction_force(dv_free, admittance, force_n, mu_s, mu_d, v0, law, slipping):
 
 @helper
 def clamp(x, lo, hi):
-    """min(max(x, lo), hi), with the builtins' comparisons. Kernels write min and max
-    out: numba compiles an implementation of each for every argument type, in
-    every process, which was a tenth of a cold start's compile helpers' time."""
+    """min(max(x, lo), hi), with the builtins' comparisons. The engine's kernels write
+    min and max out and convert with np.int64, not int: numba compiles those
+    builtins anew for every argument type in every process, a tenth of a cold
+    start's compile helpers' time."""
     x = lo if lo > x else x
     return hi if hi < x else x
 
