@@ -217,23 +217,29 @@ def start_up_s(*, repeats: int = 3, cold: bool = False, helpers: bool = True) ->
 
 SPIN_SCRIPT = """
 import time
+start = time.time()
 t = time.perf_counter()
 x = 0
 for i in range(%d):
     x += i
-print(time.perf_counter() - t)
+print(time.perf_counter() - t, start, time.time())
 """
+
+
+def _spin(copies: int, loops: int) -> list:
+    """Run ``copies`` busy processes at once: [(seconds, wall start, wall end)] each."""
+    procs = [subprocess.Popen([sys.executable, "-c", SPIN_SCRIPT % loops],
+                              stdout=subprocess.PIPE, text=True) for _ in range(copies)]
+    return [tuple(float(x) for x in p.communicate()[0].split()) for p in procs]
 
 
 def parallel_cores(*, loops: int = 6_000_000, repeats: int = 3) -> dict:
     """How many cores' worth of work two busy processes get at once: 2.0 on two free
     cores, less on a shared host. The cold start's compile helpers need it (a cold
-    start figure means little without it)."""
-    def spin(copies: int) -> float:
-        procs = [subprocess.Popen([sys.executable, "-c", SPIN_SCRIPT % loops],
-                                  stdout=subprocess.PIPE, text=True) for _ in range(copies)]
-        return statistics.mean(float(p.communicate()[0]) for p in procs)
-
-    solo = statistics.median(spin(1) for _ in range(repeats))
-    both = statistics.median(spin(2) for _ in range(repeats))
-    return {"cores": 2.0 * solo / both, "solo_s": solo, "together_s": both, "repeats": repeats}
+    start figure means little without it). Fastest of ``repeats`` runs each."""
+    solo = min(_spin(1, loops)[0][0] for _ in range(repeats))
+    pairs = [_spin(2, loops) for _ in range(repeats)]
+    both = min(statistics.mean(run[0] for run in pair) for pair in pairs)
+    overlap = min(min(a[2], b[2]) - max(a[1], b[1]) for a, b in pairs)
+    return {"cores": 2.0 * solo / both, "solo_s": solo, "together_s": both,
+            "overlap_s": overlap, "repeats": repeats}

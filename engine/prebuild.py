@@ -104,14 +104,17 @@ class Helpers:
     """
 
     def __init__(self, helper_plans):
+        if len(helper_plans) > 2:
+            raise ValueError("at most two helpers: each progress pipe has one reader")
         self.pids = []
-        pipes = [os.pipe() for _ in helper_plans]
+        pipes = []
         try:
+            pipes += [os.pipe() for _ in helper_plans]
             if helper_plans and helper_plans[0]:
                 (first, _), _ = helper_plans[0][0]
                 _share_registries(first)
             for k, plan in enumerate(helper_plans):
-                self.pids.append(_fork(k, plan, pipes))
+                _fork(k, plan, pipes, self.pids)
         except BaseException:
             self._stop()
             raise
@@ -166,37 +169,53 @@ def _share_registries(dispatcher) -> None:
         pass
 
 
-def _fork(k: int, plan, pipes) -> int:
-    """Start helper ``k``; in the child, run its plan and never return to the caller."""
+def _fork(k: int, plan, pipes, pids: list) -> None:
+    """Start helper ``k`` (its pid goes to ``pids``); the child runs its plan and never
+    returns to the caller."""
     sys.stdout.flush()
     sys.stderr.flush()
     # No Ctrl-C between the fork and the child's own handlers: a KeyboardInterrupt
-    # raised there would run the caller's code in the child.
+    # raised there would run the caller's code in the child. The pid is recorded
+    # before the mask is restored, where a pending Ctrl-C is delivered.
     blocked = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
     try:
         pid = os.fork()
         if pid == 0:
             try:
-                for sig in _STOP_SIGNALS:       # the caller's handlers are not ours
-                    signal.signal(sig, signal.SIG_DFL)
-                signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
-                reads = {}
-                for j, (r, w) in enumerate(pipes):
-                    if j == k:
-                        os.close(r)
-                    else:
-                        os.close(w)
-                        reads[j] = r
-                _run(plan, pipes[k][1], reads)
-                os._exit(0)
+                _become_helper(k, plan, pipes, blocked)
             except BaseException as exc:
                 print(f"undertone: compile helper {k} failed ({type(exc).__name__}: {exc}); "
                       f"the engine compiles its parts itself", file=sys.stderr, flush=True)
             finally:
                 os._exit(1)
-        return pid
+        pids.append(pid)
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
+
+
+def _become_helper(k: int, plan, pipes, blocked) -> None:
+    for sig in _STOP_SIGNALS:       # the caller's handlers are not ours
+        signal.signal(sig, signal.SIG_DFL)
+    _die_with_parent()
+    signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
+    reads = {}
+    for j, (r, w) in enumerate(pipes):
+        if j == k:
+            os.close(r)
+        else:
+            os.close(w)
+            reads[j] = r
+    _run(plan, pipes[k][1], reads)
+    os._exit(0)
+
+
+def _die_with_parent() -> None:
+    """Linux: the kernel kills this helper if the engine's process dies first."""
+    try:
+        import ctypes
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)   # PR_SET_PDEATHSIG
+    except Exception:
+        pass       # elsewhere an orphan still stops at its deadline
 
 
 def _run(plan, done_fd: int, reads: dict) -> None:
@@ -217,12 +236,16 @@ def _run(plan, done_fd: int, reads: dict) -> None:
 
 def _read_progress(reads: dict, counts: dict, gone: set) -> None:
     """Count the parts other helpers report (blocks up to POLL_S)."""
-    live = [reads[j] for j in reads if j not in gone]
-    ready = select.select(live, [], [], POLL_S)[0] if live else []
-    for j, fd in reads.items():
-        if fd in ready:
-            data = os.read(fd, 64)
-            if data:
-                counts[j] += len(data)
-            else:
-                gone.add(j)
+    live = {fd: j for j, fd in reads.items() if j not in gone}
+    if not live:
+        time.sleep(POLL_S)
+        return
+    poller = select.poll()          # not select(): fd numbers may exceed 1023
+    for fd in live:
+        poller.register(fd, select.POLLIN)
+    for fd, _ in poller.poll(POLL_S * 1000):
+        data = os.read(fd, 64)
+        if data:
+            counts[live[fd]] += len(data)
+        else:
+            gone.add(live[fd])

@@ -49,8 +49,8 @@ def test_memory_is_counted_per_voice():
 
 
 def test_parallel_cores_is_a_core_count_the_machine_can_have():
-    # Two processes can never do more than two cores' work, nor less than one
-    # core's (each at least waits its turn); an inverted ratio would read above 2.
-    par = B.parallel_cores(loops=2_000_000, repeats=1)
-    assert par["solo_s"] > 0 and par["together_s"] >= 0.5 * par["solo_s"]
+    # The two processes really ran at the same time (their busy intervals overlap),
+    # and two processes can do at most two cores' work and at least one core's.
+    par = B.parallel_cores(loops=3_000_000, repeats=3)
+    assert par["overlap_s"] > 0.5 * par["solo_s"], par
     assert 0.8 <= par["cores"] <= 2.2, par

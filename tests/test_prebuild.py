@@ -128,6 +128,8 @@ def test_each_part_waits_for_exactly_the_parts_it_calls_from_the_other_helper():
 
 
 def test_a_cold_start_loads_the_parts_the_helpers_compiled(tmp_path, serial):
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("one core: the engine runs no compile helpers (by design)")
     cold = _probe(tmp_path)
     assert cold["status"] == [0, 0]
     # engine_process's direct parts came from the cache; the engine compiled no part.
@@ -143,6 +145,8 @@ def test_a_cold_start_loads_the_parts_the_helpers_compiled(tmp_path, serial):
 
 
 def test_a_failed_helper_costs_only_time(tmp_path, serial):
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("one core: the engine runs no compile helpers (by design)")
     broken = _probe(tmp_path, "break-a-helper")
     assert broken["status"] == [1, 0]
     # What the failed helper would have compiled, the engine compiled itself.
@@ -162,12 +166,22 @@ def _kernel_parts() -> set:
     return names
 
 
+def _compiled(node) -> bool:
+    """A function numba compiles (decorated njit, helper or a helper factory)."""
+    for d in node.decorator_list:
+        target = d.func if isinstance(d, ast.Call) else d
+        name = target.attr if isinstance(target, ast.Attribute) else getattr(target, "id", "")
+        if name in ("njit", "jit", "helper", "register_jitable", "_piece", "intrinsic"):
+            return True
+    return False
+
+
 def _python_calls(tree):
-    """Calls made by Python code: compiled functions (decorated) are skipped."""
+    """Calls made by Python code: the bodies of compiled functions are skipped."""
     stack = [tree]
     while stack:
         node = stack.pop()
-        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.decorator_list:
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and _compiled(node):
             continue
         if isinstance(node, ast.Call):
             yield node
@@ -179,9 +193,8 @@ def test_no_python_code_calls_a_part():
     missing wrapper. Only compiled code may call them."""
     parts = _kernel_parts()
     assert {p.__name__ for p in PARTS if p.targetoptions.get("no_cpython_wrapper")} <= parts
-    for path in ROOT.rglob("*.py"):
-        if ".venv" in path.parts:
-            continue
+    for path in [p for top in ("engine", "cli", "tests", "benchmarks", "presets", "scripts")
+                 for p in (ROOT / top).rglob("*.py")]:
         for node in _python_calls(ast.parse(path.read_text())):
             f = node.func
             called = f.attr if isinstance(f, ast.Attribute) else getattr(f, "id", None)

@@ -55,7 +55,7 @@ from ..errors import DeviceError, ParameterError
 from ..kernels import engine_block as EB
 from ..kernels import midi_kernel as MK
 from .. import midi_rt
-from ..kernels._flags import KERNEL
+from ..kernels._flags import KERNEL, helper
 from ..midi import DEFAULT_MAPPINGS
 from ..voice import BODY_FULL_SCALE_N, BRIDGE_FULL_SCALE_N
 from . import _native as N
@@ -195,42 +195,42 @@ CALLBACK = dict(KERNEL, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 
 
 # --- array views from the table (the callback's only way to its state) -------------------------
-@njit(**KERNEL)
+@helper
 def _i64_1(tab, s):
     return carray(N.voidptr(tab[s]), (tab[s + 1],), np.int64)
 
 
-@njit(**KERNEL)
+@helper
 def _i64_2(tab, s):
     return carray(N.voidptr(tab[s]), (tab[s + 1], tab[s + 2]), np.int64)
 
 
-@njit(**KERNEL)
+@helper
 def _u8_2(tab, s):
     return carray(N.voidptr(tab[s]), (tab[s + 1], tab[s + 2]), np.uint8)
 
 
-@njit(**KERNEL)
+@helper
 def _f32_2(tab, s):
     return carray(N.voidptr(tab[s]), (tab[s + 1], tab[s + 2]), np.float32)
 
 
-@njit(**KERNEL)
+@helper
 def _f64_1(tab, s):
     return carray(N.voidptr(tab[s]), (tab[s + 1],), np.float64)
 
 
-@njit(**KERNEL)
+@helper
 def _f64_2(tab, s):
     return carray(N.voidptr(tab[s]), (tab[s + 1], tab[s + 2]), np.float64)
 
 
-@njit(**KERNEL)
+@helper
 def _f64_3(tab, s):
     return carray(N.voidptr(tab[s]), (tab[s + 1], tab[s + 2], tab[s + 3]), np.float64)
 
 
-@njit(**KERNEL)
+@helper
 def _push_row(events, n, ctr, kind, channel):
     """Append an engine event at offset 0 (the period's start); count it if it does not fit."""
     if n >= events.shape[0]:

@@ -29,8 +29,9 @@ KERNEL = dict(cache=True, nogil=True, error_model="numpy", fastmath=FASTMATH, no
 PART = dict(KERNEL, no_cpython_wrapper=True)
 
 
-def helper(fn):
-    """A piece of a kernel, compiled into each kernel that calls it (KERNEL's flags).
+def helper(fn=None, *, fastmath=FASTMATH):
+    """A piece of a kernel, compiled into each kernel that calls it (KERNEL's flags;
+    ``helper(fastmath=False)`` for strict kernels).
 
     Not an entry point: no Python wrapper and no cache files of its own (its code is
     cached inside its callers), and one compilation for int64 arguments where a
@@ -38,5 +39,7 @@ def helper(fn):
     caller passes (numba types constants as literals): that and the wrappers were
     half of the cold start. Called from Python it runs as plain Python.
     """
-    return register_jitable(nogil=True, error_model="numpy", fastmath=FASTMATH,
-                            no_cfunc_wrapper=True)(fn)
+    def wrap(f):
+        return register_jitable(nogil=True, error_model="numpy", fastmath=fastmath,
+                                no_cfunc_wrapper=True)(f)
+    return wrap(fn) if fn is not None else wrap

@@ -79,7 +79,7 @@ MIDI input, not locked); [main-thread] for engine.midi_rt.build_translator (allo
 import numpy as np
 from numba import njit
 
-from ._flags import KERNEL
+from ._flags import KERNEL, helper
 # The event row layout and kinds, and the pitch-bend parameter id, as engine_block has them.
 from .engine_block import (ALL_NOTES_OFF, ALL_SOUND_OFF, EV_CHANNEL, EV_FIELDS, EV_KEY,  # noqa: F401
                            EV_KIND, EV_NOTE_ID, EV_OFFSET, EV_PARAM, EV_VALUE, EXPR_TUNING,
@@ -90,6 +90,9 @@ from .engine_block import (ALL_NOTES_OFF, ALL_SOUND_OFF, EV_CHANNEL, EV_FIELDS, 
 # last bit. Nothing here is worth vectorising, and bit-identical rows let a live
 # performance and its offline render be compared exactly.
 MIDI_KERNEL = dict(KERNEL, fastmath=False)
+# translate_bytes' pieces: compiled into it (one compilation each, however many
+# constants its call sites pass; see _flags.helper).
+_piece = helper(fastmath=False)
 
 # --- MIDI status bytes (high nibble; the low nibble is the channel) -----------------
 STATUS_NOTE_OFF = 0x80
@@ -238,7 +241,7 @@ def reset_translator(tstate, tfloat):
         tfloat[F_MEMBER_VALUE + i] = 0.0
 
 
-@njit(**MIDI_KERNEL)
+@_piece
 def _push(events, n, tstate, offset, kind, channel, key, note_id, param, value):
     """Append one event row; drop (and count) it when ``events`` is full."""
     if n >= events.shape[0]:
@@ -254,17 +257,17 @@ def _push(events, n, tstate, offset, kind, channel, key, note_id, param, value):
     return n + 1
 
 
-@njit(**MIDI_KERNEL)
+@_piece
 def _is_member(tstate, ch):
     return tstate[T_MPE] != 0 and ch != MPE_MASTER_CHANNEL
 
 
-@njit(**MIDI_KERNEL)
+@_piece
 def _is_master(tstate, ch):
     return tstate[T_MPE] != 0 and ch == MPE_MASTER_CHANNEL
 
 
-@njit(**MIDI_KERNEL)
+@_piece
 def _unlink(tstate, ch, key):
     """Remove a sounding key from its channel's list (its note id is cleared)."""
     cell = ch * N_KEYS + key
@@ -283,7 +286,7 @@ def _unlink(tstate, ch, key):
     tstate[T_NOTE_ID + cell] = NONE
 
 
-@njit(**MIDI_KERNEL)
+@_piece
 def _link(tstate, ch, key, note_id):
     """Append a key (not sounding) at the end of its channel's list."""
     cell = ch * N_KEYS + key
@@ -298,7 +301,7 @@ def _link(tstate, ch, key, note_id):
     tstate[T_NOTE_TAIL + ch] = key
 
 
-@njit(**MIDI_KERNEL)
+@_piece
 def _push_to_notes(events, n, tstate, offset, kind, ch, ident, value):
     """One event per sounding note on channel ch, in note-on order."""
     key = tstate[T_NOTE_HEAD + ch]
@@ -310,7 +313,7 @@ def _push_to_notes(events, n, tstate, offset, kind, ch, ident, value):
     return n
 
 
-@njit(**MIDI_KERNEL)
+@_piece
 def _clear_channel_notes(tstate, ch):
     key = tstate[T_NOTE_HEAD + ch]
     while key >= 0:
@@ -324,7 +327,7 @@ def _clear_channel_notes(tstate, ch):
     tstate[T_NOTE_TAIL + ch] = NONE
 
 
-@njit(**MIDI_KERNEL)
+@_piece
 def _forget_notes(tstate, ch):
     """Forget the notes an all-notes/sound-off ends; return the event channel."""
     if _is_master(tstate, ch):
@@ -335,7 +338,7 @@ def _forget_notes(tstate, ch):
     return ch
 
 
-@njit(**MIDI_KERNEL)
+@_piece
 def _release(tstate, events, n, ch, key, velocity, offset):
     cell = ch * N_KEYS + key
     nid = tstate[T_NOTE_ID + cell]
@@ -345,7 +348,7 @@ def _release(tstate, events, n, ch, key, velocity, offset):
                  velocity / MIDI_DATA_MAX)
 
 
-@njit(**MIDI_KERNEL)
+@_piece
 def _member_store(tstate, tfloat, ch, code, value):
     """Remember a member-channel value (dict assignment: a new code goes last)."""
     if code < 0 or code >= N_SLOTS:
@@ -359,7 +362,7 @@ def _member_store(tstate, tfloat, ch, code, value):
     tfloat[F_MEMBER_VALUE + slot] = value
 
 
-@njit(**MIDI_KERNEL)
+@_piece
 def _member_clear(tstate, ch):
     count = tstate[T_MEMBER_COUNT + ch]
     for i in range(count):
@@ -368,7 +371,7 @@ def _member_clear(tstate, ch):
     tstate[T_MEMBER_COUNT + ch] = 0
 
 
-@njit(**MIDI_KERNEL)
+@_piece
 def _send_bend(tstate, tfloat, events, n, ch, offset):
     semis = tfloat[F_BEND + ch] * tfloat[F_BEND_RANGE + ch]
     if _is_member(tstate, ch):
@@ -380,7 +383,7 @@ def _send_bend(tstate, tfloat, events, n, ch, offset):
     return _push(events, n, tstate, offset, PARAM, channel, NONE, NONE, P_PITCH_BEND, semis)
 
 
-@njit(**MIDI_KERNEL)
+@_piece
 def _set_bend_range(tstate, tfloat, events, n, ch, semitones, offset):
     if _is_member(tstate, ch):
         semitones = min(semitones, MPE_BEND_RANGE_MAX)
@@ -396,7 +399,7 @@ def _set_bend_range(tstate, tfloat, events, n, ch, semitones, offset):
     return n
 
 
-@njit(**MIDI_KERNEL)
+@_piece
 def _mapped_value(maps, row, x01):
     """MidiMapping.value (kept between min and max), then the bow-direction sign,
     clamped to the target's range."""
@@ -435,7 +438,7 @@ def _mapped_value(maps, row, x01):
     return v
 
 
-@njit(**MIDI_KERNEL)
+@_piece
 def _emit(tstate, tfloat, maps, events, n, row, x01, ch, key, offset):
     """Send a mapped value (MidiTranslator._emit); ``key >= 0`` for poly pressure."""
     if row >= maps.shape[0]:
@@ -467,7 +470,7 @@ def _emit(tstate, tfloat, maps, events, n, row, x01, ch, key, offset):
     return _push(events, n, tstate, offset, PARAM, channel, NONE, NONE, ident, v)
 
 
-@njit(**MIDI_KERNEL)
+@_piece
 def _note_on(tstate, tfloat, events, n, ch, key, velocity, offset):
     if velocity == 0:
         return _release(tstate, events, n, ch, key, RELEASE_VELOCITY_DEFAULT, offset)
@@ -489,7 +492,7 @@ def _note_on(tstate, tfloat, events, n, ch, key, velocity, offset):
     return n
 
 
-@njit(**MIDI_KERNEL)
+@_piece
 def _control_change(tstate, tfloat, maps, events, n, ch, cc, value, offset):
     if cc == CC_ALL_SOUND_OFF:
         channel = _forget_notes(tstate, ch)
@@ -530,7 +533,7 @@ def _control_change(tstate, tfloat, maps, events, n, ch, cc, value, offset):
     return n
 
 
-@njit(**MIDI_KERNEL)
+@_piece
 def _pitch_bend(tstate, tfloat, maps, events, n, ch, pitch, offset):
     row = tstate[T_ROW_PITCH_BEND]
     if row >= 0:
