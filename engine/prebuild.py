@@ -9,12 +9,14 @@ engine_process, numba loads the parts from the cache and only engine_process
 itself is compiled in-process.
 
 The helpers are forked, so they start with everything imported (a fresh
-interpreter would spend 0.3 s importing numba); they only compile, and leave with
-os._exit. The JACK adapter compiles before it opens its client, so no helper is
-forked beside a JACK client's threads. They only save time: a part that is not in the cache when
-engine_process is compiled (a helper failed or was abandoned, the cache is
-read-only) is compiled in-process as before, so the result never depends on
-them. ``UNDERTONE_PREBUILD=0`` turns them off; so does having one core.
+interpreter would spend 0.3 s importing numba); they only compile, and leave
+with os._exit. The JACK adapter compiles before it opens its client, so no helper
+is forked beside a JACK client's threads. The helpers only save time: a part not
+in the cache when engine_process is compiled (a helper failed or was abandoned,
+the cache is read-only) is compiled in-process as before, so the result never
+depends on them. ``UNDERTONE_PREBUILD=0`` turns them off; so does having one
+core. How much they save depends on the host running both cores at once
+(``benchmark.parallel_cores``).
 """
 
 from __future__ import annotations
@@ -109,7 +111,8 @@ class Helpers:
         self.pids = []
         pipes = []
         try:
-            pipes += [os.pipe() for _ in helper_plans]
+            for _ in helper_plans:
+                pipes.append(os.pipe())
             if helper_plans and helper_plans[0]:
                 (first, _), _ = helper_plans[0][0]
                 _share_registries(first)
