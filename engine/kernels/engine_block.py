@@ -303,7 +303,8 @@ def apply_event(ev, now, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pm
             ctl[v, P_CONTACT] = 0.0
             ist[v, S.I_DIRTY] = 1
     elif kind == NOTE_OFF:
-        v = find_note(np.int64(ev[EV_NOTE_ID]), np.int64(ev[EV_CHANNEL]), np.int64(ev[EV_KEY]), vinfo, HELD)
+        v = find_note(np.int64(ev[EV_NOTE_ID]), np.int64(ev[EV_CHANNEL]), np.int64(ev[EV_KEY]),
+                      vinfo, HELD)
         if v >= 0:
             vinfo[v, V_STATE] = RELEASED
             compose(v, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax)
@@ -329,7 +330,8 @@ def apply_event(ev, now, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pm
             if vinfo[v, V_STATE] != IDLE:
                 compose(v, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax)
     elif kind == EXPRESSION:
-        v = find_note(np.int64(ev[EV_NOTE_ID]), np.int64(ev[EV_CHANNEL]), np.int64(ev[EV_KEY]), vinfo, HELD)
+        v = find_note(np.int64(ev[EV_NOTE_ID]), np.int64(ev[EV_CHANNEL]), np.int64(ev[EV_KEY]),
+                      vinfo, HELD)
         if v < 0:
             return
         e = np.int64(ev[EV_PARAM])

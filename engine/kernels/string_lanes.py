@@ -297,12 +297,7 @@ def output_lanes(c, o, lanes, lane_i, lane_f, body_lanes, ist, bridge_scale, bod
         oy = S.soft_limit(gain * body_scale * yb)
         mix_bridge[o] += ob
         mix_body[o] += oy
-        peak = lane_f[c, LF_PEAK + lane]
-        if abs(ob) > peak:
-            peak = abs(ob)
-        if abs(oy) > peak:
-            peak = abs(oy)
-        lane_f[c, LF_PEAK + lane] = peak
+        lane_f[c, LF_PEAK + lane] = S.peak_of(lane_f[c, LF_PEAK + lane], ob, oy)
 
 
 @njit(**PART)

@@ -241,6 +241,16 @@ def clamp(x, lo, hi):
     return hi if hi < x else x
 
 
+@helper
+def peak_of(peak, a, b):
+    """max(peak, |a|, |b|), with the builtin's comparisons (see ``clamp``)."""
+    if abs(a) > peak:
+        peak = abs(a)
+    if abs(b) > peak:
+        peak = abs(b)
+    return peak
+
+
 @njit(**KERNEL)
 def soft_limit(y):
     ay = abs(y)
@@ -340,10 +350,7 @@ def process_block(n, phys, coef, q, ist, fst, ctl, alpha, targets, t_base, t_str
         else:
             out_bridge[o] = ob
             out_body[o] = oy
-        if abs(ob) > peak:
-            peak = abs(ob)
-        if abs(oy) > peak:
-            peak = abs(oy)
+        peak = peak_of(peak, ob, oy)
         probe_v[o] = vfree + fst[F_Y] * f_str
         probe_stick[o] = sticking
         if snap_every > 0 and ist[I_COUNTER] % snap_every == 0 and ist[I_SNAP] < snap.shape[0]:
