@@ -156,14 +156,8 @@ def test_a_failed_helper_costs_only_time(tmp_path, serial):
 
 def _kernel_parts() -> set:
     """Names of every kernel compiled without a Python entry point (_flags.PART)."""
-    import importlib
-    names = set()
-    for path in (ROOT / "engine" / "kernels").glob("*.py"):
-        module = importlib.import_module(f"engine.kernels.{path.stem}")
-        for name, obj in vars(module).items():
-            if getattr(obj, "targetoptions", {}).get("no_cpython_wrapper"):
-                names.add(name)
-    return names
+    return {name for name, objs in _kernel_functions().items()
+            if any(getattr(o, "targetoptions", {}).get("no_cpython_wrapper") for o in objs)}
 
 
 def _compiled(node) -> bool:
