@@ -6,6 +6,7 @@ import datetime
 import json
 import os
 import platform
+import subprocess
 
 from ..engine.studies import benchmark as B
 from ..engine.model import presets
@@ -40,6 +41,7 @@ def run(args) -> int:
         report["block_sweep"] = _sweep()
     report["ceilings"] = _ceilings((128,) if args.quick else CEILING_BLOCKS, args.quick)
     report["c_reference"] = _c_reference(report["ceilings"])
+    report["builds"] = _builds(report, args.quick)
     if not args.quick:
         report["plugin_core"] = _plugin_core()
     report["warm_start"] = B.start_up_s(repeats=3)
@@ -101,7 +103,7 @@ def _per_voice(quick: bool) -> list:
         _say(f"voice       {r['preset']:<18} {rate / 1000:5.1f} kHz {r['modes']:4d} modes "
              f"{r['ns_per_sample']:7.1f} ns/sample (min {r['ns_per_sample_min']:.1f}, max "
              f"{r['ns_per_sample_max']:.1f})  x{r['real_time_factor']:.0f} real time, "
-             f"{100 * r['fraction_of_peak']:.1f}% of peak")
+             f"{_percent(r['fraction_of_peak'])} of peak")
     return rows
 
 
@@ -180,6 +182,74 @@ def _c_reference(ceilings) -> dict:
     return r
 
 
+def _builds(report: dict, quick: bool) -> list:
+    """Issue 14: one voice and the 128-frame ceiling of each build this host can run (lane
+    width from the target), each over the C reference of this run."""
+    from ..engine.studies import builds as BU
+
+    c_ref = report["c_reference"]
+    rows = []
+    for label, cpu in BU.host_builds(quick):
+        if cpu is None:
+            voice = next(r for r in report["per_voice"] if r["preset"] == BU.ROW_PRESET
+                         and r["sample_rate_hz"] == BU.ROW_RATE)
+            ceil = next(c for c in report["ceilings"] if c["block"] == BU.ROW_BLOCK
+                        and c["preset"] == BU.ROW_PRESET)
+            m = report["machine"]
+            row = {"target": m["numba_target"], "lane_width": m["lane_width"],
+                   "fma": m["fma"], "voice_ns": voice["ns_per_sample"],
+                   "ceiling_128": ceil["ceiling"], "p99_us": ceil["measured"].get("p99_us")}
+        else:
+            _say(f"build       {label}: timing it in a subprocess (NUMBA_CPU_NAME={cpu}; "
+                 "a cold compile the first time)")
+            try:
+                row = BU.other_build(cpu, quick)
+            except (RuntimeError, OSError, subprocess.TimeoutExpired) as exc:
+                _say(f"build       {label} not measured: {exc}")
+                rows.append({"build": label, "error": str(exc)})
+                continue
+        row["build"] = label
+        if "error" not in c_ref:
+            row["voice_vs_c"] = row["voice_ns"] / c_ref["ns_per_sample"]
+            row["ceiling_vs_c_voices"] = row["ceiling_128"] / c_ref["voices_128"]
+        rows.append(row)
+        ratio = ("" if "error" in c_ref else
+                 f"; one voice x{row['voice_vs_c']:.2f} of C, ceiling / C-reference voices "
+                 f"{row['ceiling_vs_c_voices']:.2f}")
+        _say(f"build       {label:<15} {row['target']} width {row['lane_width']} "
+             f"{'FMA' if row['fma'] else 'no FMA'}: one voice {row['voice_ns']:.1f} ns/sample, "
+             f"ceiling {row['ceiling_128']} voices at 128 frames{ratio}")
+    return rows
+
+
+def _builds_markdown(report: dict) -> list:
+    """Issue 14's table: each build this host ran, beside the C reference of the same run."""
+    rows = [r for r in report["builds"] if "error" not in r]
+    cr = report.get("c_reference", {})
+    have_c = "error" not in cr and "ns_per_sample" in cr
+    out = ["", "## Builds: lane width from the target (issue 14, same run)", "",
+           "| figure | " + " | ".join(f"{r['build']} ({r['target']}, width {r['lane_width']}, "
+                                      f"{'FMA' if r['fma'] else 'no FMA'})" for r in rows) + " |",
+           "|---|" + "---|" * len(rows),
+           "| one violin G voice, one-string kernel (ns/sample) | "
+           + " | ".join(f"{r['voice_ns']:.1f}" for r in rows) + " |"]
+    if have_c:
+        out.append(f"| C reference, same run (ns/sample) | "
+                   + " | ".join(f"{cr['ns_per_sample']:.1f}" for _ in rows) + " |")
+    out.append("| polyphony ceiling, 128 frames, p99 < 50 % | "
+               + " | ".join(f"{r['ceiling_128']} voices (p99 {r['p99_us'] or 0:.0f} us)"
+                            for r in rows) + " |")
+    if have_c:
+        out.append(f"| ceiling / C-reference voices ({cr['voices_128']:.1f}) | "
+                   + " | ".join(f"**{r['ceiling_vs_c_voices']:.2f}**" for r in rows) + " |")
+        out.append("| one voice / C reference | "
+                   + " | ".join(f"{r['voice_vs_c']:.2f}" for r in rows) + " |")
+    for r in report["builds"]:
+        if "error" in r:
+            out.append(f"\n{r['build']}: not measured ({r['error']}).")
+    return out
+
+
 def _ceilings(blocks, quick) -> list:
     return [_ceiling(block, quick) for block in blocks]
 
@@ -227,6 +297,10 @@ def _write(path, text):
         Path(tmp).write_text(text, encoding="utf-8")
 
 
+def _percent(fraction) -> str:
+    return "n/a" if fraction is None else f"{100 * fraction:.1f}%"
+
+
 def _machine() -> dict:
     import numba
     import numpy
@@ -237,8 +311,13 @@ def _machine() -> dict:
             cpu = next(l.split(":", 1)[1].strip() for l in fh if l.startswith("model name"))
     except (OSError, StopIteration):
         pass
+    from ..engine.kernels import _target
+    from ..engine.kernels import string_lanes as SL
+
+    _, target, _ = _target.numba_target()
     return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
             "numpy": numpy.__version__, "numba": numba.__version__,
+            "numba_target": target, "lane_width": SL.LANES, "fma": _target.has_fma(),
             "date": datetime.date.today().isoformat()}
 
 
@@ -281,7 +360,9 @@ def markdown(report: dict) -> str:
     m = report["machine"]
     out = ["# Benchmark results", "",
            f"Machine: {m['cpu']}, {m['cores']} cores; Python {m['python']}, numpy {m['numpy']}, "
-           f"numba {m['numba']}; {m['date']}. Medians over repeated runs, spread in brackets.",
+           f"numba {m['numba']} (target {m.get('numba_target', '?')}, lane width "
+           f"{m.get('lane_width', '?')} float64, FMA {'yes' if m.get('fma') else 'no'}); "
+           f"{m['date']}. Medians over repeated runs, spread in brackets.",
            "", "## Per-voice cost (string + bow + body, 128-frame calls)", "",
            "| string | rate (kHz) | modes | ns/sample | [min, max] | real-time factor | "
            "flops/sample | % of core peak |", "|---|---|---|---|---|---|---|---|"]
@@ -289,7 +370,7 @@ def markdown(report: dict) -> str:
         out.append(f"| {r['preset']} | {r['sample_rate_hz'] / 1000:g} | {r['modes']} | "
                    f"{r['ns_per_sample']:.1f} | [{r['ns_per_sample_min']:.1f}, "
                    f"{r['ns_per_sample_max']:.1f}] | {r['real_time_factor']:.0f} | "
-                   f"{r['flops_per_sample']:.0f} | {100 * r['fraction_of_peak']:.1f} |")
+                   f"{r['flops_per_sample']:.0f} | {_percent(r['fraction_of_peak'])} |")
     if "issue11_voices" in report:
         out += _issue11_markdown(report["issue11_voices"])
     if "block_sweep" in report:
@@ -317,6 +398,8 @@ def markdown(report: dict) -> str:
                 f"| {cr['ns_per_sample']:.1f} | {cr['voices_128']:.1f} | {cr['ratio_128']:.2f} |"
                 if "error" not in cr and cr.get("ratio_128") is not None else
                 f"| not measured: {cr.get('error', 'no 128-frame ceiling')} | | |"]
+    if report.get("builds"):
+        out += _builds_markdown(report)
     out += ["", "## Start-up (fresh process to the first processed block)", "",
             f"- warm (numba cache filled): {_start_text(report['warm_start'])}"]
     if "cold_start" in report:

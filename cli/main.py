@@ -12,7 +12,6 @@ import importlib
 import os
 import sys
 
-from .. import __version__
 from ..engine.errors import UndertoneError
 
 COMMANDS = ("demo", "render", "analyze", "presets", "paper", "bench", "play", "devices", "map",
@@ -29,12 +28,23 @@ class OneLineParser(argparse.ArgumentParser):
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
 
 
+class _Version(argparse.Action):
+    """--version, reading the package metadata only when asked (it costs start-up time)."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from .. import __version__
+
+        sys.stdout.write(f"undertone {__version__}\n")
+        parser.exit(0)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = OneLineParser(
         prog="undertone",
         description="Undertone: a physical bowed-string synthesizer with ALF undertones.",
     )
-    parser.add_argument("--version", action="version", version=f"undertone {__version__}")
+    parser.add_argument("--version", action=_Version, nargs=0,
+                        help="show the installed version and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND",
                                 parser_class=OneLineParser)
     sub.required = True

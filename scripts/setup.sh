@@ -14,3 +14,6 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
   .venv/bin/python -m pip install --quiet -e ".[test,plot]"
   touch "$stamp"
 fi
+# Bytecode for the checkout's modules, even where PYTHONDONTWRITEBYTECODE is set: without
+# it every start-up compiles them again (~95 ms of a ~1 s warm start measured here).
+.venv/bin/python -m compileall -q engine cli undertone presets >/dev/null || true

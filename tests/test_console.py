@@ -59,6 +59,19 @@ def test_bench_quick_reports_figures_in_their_units(tmp_path):
     cr = report["c_reference"]                  # the C reference of the same run
     assert cr["ns_per_sample"] > 0 and cr["grid_intervals"] == 116
     assert cr["ratio_128"] == report["ceilings"][0]["ceiling"] / cr["voices_128"]
+    # Each build the host can run, at the lane width its target gives (issue 14): the
+    # host's own, and AVX2 (haswell) on an x86-64 with 256-bit vectors or wider.
+    from undertone.engine.kernels import _target
+    from undertone.engine.kernels import string_lanes as SL
+    builds = {b["build"]: b for b in report["builds"]}
+    assert builds["native"]["lane_width"] == SL.LANES == report["machine"]["lane_width"]
+    assert builds["native"]["ceiling_128"] == report["ceilings"][0]["ceiling"]
+    triple, name, feats = _target.numba_target()
+    if triple.startswith("x86_64") and _target.vector_bits(triple, name, feats)[0] >= 256:
+        hsw = builds["AVX2 (haswell)"]
+        assert hsw["target"] == "haswell" and hsw["lane_width"] == 4 and hsw["fma"], hsw
+        assert hsw["ceiling_128"] >= 1 and hsw["voice_ns"] > 0, hsw
+        assert hsw["ceiling_vs_c_voices"] == hsw["ceiling_128"] / cr["voices_128"]
 
 
 def test_devices_lists_the_three_kinds(tmp_path):

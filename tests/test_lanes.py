@@ -1,6 +1,6 @@
 """The engine's strings-in-lanes kernel against the single-string kernel.
 
-``string_lanes`` (the engine, eight strings per chunk, the friction kick fused
+``string_lanes`` (the engine, a vector's width of strings per chunk, the friction kick fused
 into the next sample's modal pass) must compute what ``string_modal`` (the
 offline render, one string) computes: the same bow-point velocity sample for
 sample, the same stick/slip sequence and the same output, through note starts,
@@ -32,8 +32,8 @@ from undertone.engine.runtime.voice import BowedString
 
 FS = 48000.0
 BLOCK = 64
-VOICES = SL.LANES + 3                        # two chunks, the second part full
-KEYS = (55, 62, 59, 67, 57, 64, 60, 71, 56, 66, 58)
+VOICES = SL.LANES + 3       # more than one chunk (the target's width), the last part full
+KEYS = (55, 62, 59, 67, 57, 64, 60, 71, 56, 66, 58, 63, 61, 69, 65, 68, 70, 54, 72)[:VOICES]
 EXACT_S = 0.1            # samples must agree to 1e-9 this long
 
 
@@ -180,8 +180,9 @@ def test_a_broken_string_is_silenced_not_output():
     for b in range(40):
         eng.process(out, _block_events(b))
     before = eng.probe_v[:VOICES, :BLOCK].copy()
-    eng.lanes[0, SL.R_STATE0 * SL.LANES + 3] = np.nan        # lane 3's first mode, both rows
-    eng.lanes[0, (SL.R_STATE0 + 1) * SL.LANES + 3] = np.nan
+    c, lane = divmod(3, SL.LANES)                            # voice 3's first mode, both rows
+    eng.lanes[c, SL.R_STATE0 * SL.LANES + lane] = np.nan
+    eng.lanes[c, (SL.R_STATE0 + 1) * SL.LANES + lane] = np.nan
     eng.process(out, None)
     assert np.all(np.isfinite(out)) and np.all(np.isfinite(eng.mix_body[:BLOCK]))
     assert eng.ist[3, S.I_RESETS] == 1 and eng.ist[:VOICES, S.I_RESETS].sum() == 1

@@ -6,7 +6,7 @@ makes exactly one call per block. It splits the block at event offsets, applies
 each event at its sample (note on/off with string or voice assignment,
 parameter changes at global / channel / note scope, note expressions, all
 notes/sound off), and advances every sounding string with
-``string_lanes.process_chunk`` (eight strings per call, in SIMD lanes).
+``string_lanes.process_chunk`` (a chunk of strings per call, in SIMD lanes).
 
 All arrays are owned by ``engine.engine.Engine``; nothing here allocates.
 
@@ -500,7 +500,7 @@ def reset_engine(vinfo, vflt, vparam, chparam, eng, lanes, lane_i, lane_f, body_
         silence_voice(v, vinfo, lanes, lane_f, body_lanes, ist, fst, ctl)
         vflt[v, VF_PEAK] = 0.0
     for c in range(lane_i.shape[0]):
-        lane_i[c, SL.LI_CLOCK] = 0      # the control ticks' clock (per chunk, not ist's)
+        lane_i[c, SL.LI_CLOCK] = 0      # the control ticks' clock (engine_process sets it)
     vparam[:] = np.nan
     chparam[:] = np.nan
     eng[E_SAMPLE] = 0
@@ -545,6 +545,9 @@ def engine_process(frames, out, events, n_events, order, phys, coef, lanes, lane
         if end > pos:
             for c in range(lane_i.shape[0]):
                 if mark_sounding(c, lane_i, vinfo, nv) > 0:
+                    # Control ticks on the engine's clock, not the chunk's: a string's
+                    # ticks then do not depend on which strings share its chunk.
+                    lane_i[c, SL.LI_CLOCK] = eng[E_SAMPLE] + pos
                     SL.process_chunk(end - pos, pos, c, phys, coef, lanes, lane_i, lane_f, ist,
                                      fst, ctl, alpha, tgt, body_lanes, body_scale, bridge_scale,
                                      mix_body, mix_bridge, probe_v, probe_stick, vflt,

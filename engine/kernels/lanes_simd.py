@@ -1,12 +1,14 @@
-"""The modal pass of eight strings at once, written as explicit 8-wide vector code.
+"""The modal pass of a chunk of strings at once, written as explicit vector code.
 
 Why hand-written vectors: the pass updates every mode of every string and sums
 two projections per string (bow-point velocity, bridge force). With the strings
 in SIMD lanes (structure of arrays) those sums are per lane; numba's loop
 vectorizer keeps such per-lane sums in memory, where every store may alias the
 state, and the loop stays scalar (measured 4-5x slower than one string per
-call). Emitting the loop as LLVM IR over ``<8 x double>`` keeps the sums in
-registers and every operation packed (zmm on AVX-512, two ymm on AVX2).
+call). Emitting the loop as LLVM IR over ``<LANES x double>`` keeps the sums in
+registers and every operation packed. ``LANES`` is the target's own vector width
+(``_target``: 8 on AVX-512, 4 on AVX2, 2 on SSE2 and NEON), so each operation is
+one register wide; the arithmetic per lane is the same at every width.
 
 Layout of one chunk (a row of ``lanes``, float64, C order): for each mode ``j``
 ``ROWS`` vectors of ``LANES`` values -- the two state rows (which one holds the
@@ -20,9 +22,11 @@ from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
+from . import _target
 from . import string_modal as S
 
-LANES = 8          # strings per chunk: one 512-bit vector of float64
+LANES = _target.lane_width(8)   # strings per chunk: one vector register of float64
+HAS_FMA = _target.has_fma()     # else a*b + c as two roundings (no libm fma() per lane)
 GROUP = 4          # modes per loop trip, each with its own accumulators (hides FMA latency)
 R_STATE0 = 0
 R_STATE1 = 1
@@ -81,14 +85,23 @@ N_LANE_F = LF_TAPS + S.FIR_MAX * LANES
 
 
 def _vector_tools(builder):
-    """The 8-lane vector type, a pointer cast and a fused multiply-add, for one codegen."""
+    """The LANES-wide vector type, a pointer cast and a multiply-add, for one codegen.
+
+    The multiply-add is fused where the target has FMA; elsewhere ``llvm.fma``
+    would become one libm call per lane, so it is a multiply and an add, which is
+    also what the one-string kernel's contracted arithmetic gives there.
+    """
     vec = ir.VectorType(ir.DoubleType(), LANES)
     vptr = vec.as_pointer()
-    fma_fn = cgutils.get_or_insert_function(
-        builder.module, ir.FunctionType(vec, [vec, vec, vec]), f"llvm.fma.v{LANES}f64")
+    if HAS_FMA:
+        fma_fn = cgutils.get_or_insert_function(
+            builder.module, ir.FunctionType(vec, [vec, vec, vec]), f"llvm.fma.v{LANES}f64")
 
-    def fma(a, b, c):
-        return builder.call(fma_fn, [a, b, c])
+        def fma(a, b, c):
+            return builder.call(fma_fn, [a, b, c])
+    else:
+        def fma(a, b, c):
+            return builder.fadd(builder.fmul(a, b), c)
 
     def at(base, off):
         return builder.bitcast(builder.gep(base, [off]), vptr)
@@ -183,7 +196,7 @@ def modal_pass(typingctx, n_groups, lanes, x_off, par, lane_f, kick_off, acc_off
     return sig, codegen
 
 
-# --- the body bank of eight strings --------------------------------------------------
+# --- the body bank of a chunk's strings --------------------------------------------------
 B_B0, B_B1, B_B2, B_A1, B_A2, B_S0, B_S1 = range(7)
 BODY_ROWS = 7                       # per resonator: b0 b1 b2 a1 a2, then the two states
 BODY_STRIDE = BODY_ROWS * LANES
@@ -230,7 +243,7 @@ def body_pass(typingctx, n_res, body_lanes, b_off, lane_f, in_off, direct_off, o
     return sig, codegen
 
 
-# --- controls and bow of eight strings ------------------------------------------------
+# --- controls and bow of a chunk's strings ------------------------------------------------
 @intrinsic
 def smooth_pass(typingctx, lane_f, f_off):
     """One sample of control smoothing for a chunk: ctl += alpha (tgt - ctl).
@@ -256,7 +269,7 @@ def smooth_pass(typingctx, lane_f, f_off):
 
 @intrinsic
 def bow_pass(typingctx, lane_f, f_off):
-    """The friction solve of a chunk's strings for one sample, hyperbolic law, 8-wide.
+    """The friction solve of a chunk's strings for one sample, hyperbolic law, LANES-wide.
 
     ``string_modal.friction_force`` with its branches as selects (same operations
     in the same order, so each lane matches it): the stick and slip forces are
@@ -349,7 +362,9 @@ def fir_pass(typingctx, n_taps, lane_f, f_off, pos):
     Each lane's taps (its string's P_FIR0 row, copied to LF_TAPS: a stiff string's
     differ from a flexible one's) times its F / Z0 from the ring in ``lane_f``
     (LF_HIST, written twice so taps read one run backwards from pos + n_taps - 1).
-    Multiply then add, tap by tap from m = 1, as ``string_modal.fir_velocity`` does.
+    Multiply then add, in ``string_modal.fir_velocity``'s order: four partial sums
+    (taps 1-4, 5-8, ... one into each), the remainder into the first, then
+    (s0 + s1) + (s2 + s3), so the add chain is a quarter as long.
     """
     sig = types.void(n_taps, lane_f, f_off, pos)
 
@@ -358,24 +373,38 @@ def fir_pass(typingctx, n_taps, lane_f, f_off, pos):
         i64 = ir.IntType(64)
         vec, _, at = _vector_tools(builder)
         fd = context.make_array(signature.args[1])(context, builder, f_arr).data
-        acc = cgutils.alloca_once(builder, vec)
-        builder.store(ir.Constant(vec, [0.0] * LANES), acc)
-        last = builder.sub(n, ir.Constant(i64, 1))
         lanes_c = ir.Constant(i64, LANES)
-        with cgutils.for_range(builder, last) as loop:
-            m = builder.add(loop.index, ir.Constant(i64, 1))
+        top = builder.add(ring_pos, n)
+        accs = []
+        for _ in range(4):
+            acc = cgutils.alloca_once(builder, vec)       # promoted to a register by LLVM
+            builder.store(ir.Constant(vec, [0.0] * LANES), acc)
+            accs.append(acc)
+
+        def add_tap(acc, m):
             tap_at = at(fd, builder.add(off, builder.add(ir.Constant(i64, LF_TAPS),
                                                          builder.mul(m, lanes_c))))
-            tap = builder.load(tap_at, align=8)
-            slot = builder.sub(builder.add(ring_pos, n), m)
+            slot = builder.sub(top, m)
             h_at = at(fd, builder.add(off, builder.add(ir.Constant(i64, LF_HIST),
                                                        builder.mul(slot, lanes_c))))
-            h = builder.load(h_at, align=8)
-            builder.store(builder.fadd(builder.load(acc), builder.fmul(tap, h)), acc)
+            prod = builder.fmul(builder.load(tap_at, align=8), builder.load(h_at, align=8))
+            builder.store(builder.fadd(builder.load(acc), prod), acc)
+
+        last = builder.sub(n, ir.Constant(i64, 1))             # taps 1 .. n - 1
+        quads = builder.sdiv(last, ir.Constant(i64, 4))
+        with cgutils.for_range(builder, quads) as loop:
+            first = builder.add(builder.mul(loop.index, ir.Constant(i64, 4)), ir.Constant(i64, 1))
+            for g in range(4):
+                add_tap(accs[g], builder.add(first, ir.Constant(i64, g)))
+        done = builder.mul(quads, ir.Constant(i64, 4))
+        with cgutils.for_range(builder, builder.sub(last, done)) as loop:
+            add_tap(accs[0], builder.add(builder.add(done, loop.index), ir.Constant(i64, 1)))
+        s01 = builder.fadd(builder.load(accs[0]), builder.load(accs[1]))
+        s23 = builder.fadd(builder.load(accs[2]), builder.load(accs[3]))
+        total = builder.fadd(s01, s23)
         vf_at = at(fd, builder.add(off, ir.Constant(i64, LF_VF)))
         vh_at = at(fd, builder.add(off, ir.Constant(i64, LF_VH)))
-        builder.store(builder.fsub(builder.load(vf_at, align=8), builder.load(acc)), vh_at,
-                      align=8)
+        builder.store(builder.fsub(builder.load(vf_at, align=8), total), vh_at, align=8)
         return context.get_dummy_value()
 
     return sig, codegen
@@ -446,11 +475,12 @@ def flush_pass(typingctx, n_groups, lanes, x_off, n_res, body_lanes, b_off):
 
 @intrinsic
 def output_pass(typingctx, lane_f, f_off, bridge_scale, body_scale):
-    """Gain, output and peak of a chunk's strings for one sample, 8-wide.
+    """Gain, output and peak of a chunk's strings for one sample, LANES-wide.
 
     For each sounding lane: gain += GAIN_ALPHA (target - gain); the bridge and
-    body outputs gain * scale * signal; their sums over the lanes go to
-    ``LF_MIX`` and ``LF_MIX + 1``, and the lane's peak rises. Returns 1 and
+    body outputs gain * scale * signal; they are added, lane by lane in order, to
+    the running mixes the caller put in ``LF_MIX`` and ``LF_MIX + 1`` (so the mix
+    is summed in voice order whatever the chunk width), and the lane's peak rises. Returns 1 and
     changes nothing when a sounding lane needs the scalar path: an output above
     the soft limiter's knee (tanh), or a broken state (|bridge| or |body output|
     not below STATE_LIMIT, NaN included); else 0.
@@ -509,10 +539,11 @@ def output_pass(typingctx, lane_f, f_off, bridge_scale, body_scale):
                                   big, peak), ptr(LF_PEAK), align=8)
                 mix = builder.bitcast(builder.gep(fd, [builder.add(off, ir.Constant(i64, LF_MIX))]),
                                       ir.DoubleType().as_pointer())
-                sb = builder.call(add_fn, [ir.Constant(ir.DoubleType(), 0.0), sel(on, ob, zero)])
-                sy = builder.call(add_fn, [ir.Constant(ir.DoubleType(), 0.0), sel(on, oy, zero)])
+                sb = builder.call(add_fn, [builder.load(mix), sel(on, ob, zero)])
+                mix_y = builder.gep(mix, [ir.Constant(i64, 1)])
+                sy = builder.call(add_fn, [builder.load(mix_y), sel(on, oy, zero)])
                 builder.store(sb, mix)
-                builder.store(sy, builder.gep(mix, [ir.Constant(i64, 1)]))
+                builder.store(sy, mix_y)
         return builder.zext(scalar, i64)
 
     return sig, codegen

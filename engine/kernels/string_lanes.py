@@ -1,4 +1,4 @@
-"""Bowed strings eight at a time: the engine's block kernel (strings in SIMD lanes).
+"""Bowed strings a chunk at a time: the engine's block kernel (strings in SIMD lanes).
 
 The physics is ``string_modal``'s, step for step: the same modal recursion,
 the same implicit friction solve, bridge force, body bank, gain and limiter,
@@ -6,8 +6,8 @@ and the same per-string control tick (``update_modes`` writes each string's
 coefficients, copied here into its lane). What differs is the order of work:
 
 * the strings of a chunk advance together, one sample at a time, so the
-  modal pass (``lanes_simd.modal_pass``) runs 8-wide over strings and the
-  eight friction solves of a sample are independent (the CPU overlaps them,
+  modal pass (``lanes_simd.modal_pass``) runs LANES-wide over strings (the
+  target's vector width) and the friction solves of a sample are independent (the CPU overlaps them,
   where one string alone waits on its own solve every sample);
 * the friction kick of sample n is added inside the modal pass of sample n+1
   (one pass over the modes instead of two). The state stored between samples
@@ -44,7 +44,7 @@ LI_PARITY = 0          # which state row holds the current displacement
 LI_GROUPS = 1          # mode groups the pass runs (GROUP modes each)
 LI_ON = 2              # LI_ON + l: 1 while lane l sounds
 LI_EXP = LI_ON + LANES   # lanes on the exponential friction law (solved by the scalar routine)
-LI_CLOCK = LI_EXP + 1    # samples the chunk has run: its strings' control ticks fall together
+LI_CLOCK = LI_EXP + 1    # the engine's sample clock (set by the caller): control ticks fall on it
 LI_DIRTY = LI_CLOCK + 1  # 1 while a sounding lane waits for its coefficients (I_DIRTY)
 LI_HPOS = LI_DIRTY + 1   # next slot of the chunk's FIR rings (string_modal I_HPOS)
 N_LANE_I = LI_HPOS + 1
@@ -190,7 +190,7 @@ def _flush_lane(c, lane, mact, lanes, body_lanes):
 @helper
 def _chunk_tick(c, every, phys, coef, lanes, lane_i, lane_f, ist, fst, body_lanes, nvoices):
     """string_modal._control_tick for the chunk's strings: coefficients, gain target,
-    denormals. Every CONTROL_TICK samples of the chunk's clock (``every``) for all its
+    denormals. Every CONTROL_TICK samples of the engine's clock (``every``) for all its
     sounding strings, in one call (a call with array arguments costs atomic
     reference counts: one per chunk, not one per string); a string marked dirty (a
     new note, a changed parameter) at once.
@@ -234,7 +234,7 @@ def _lane_constants(v, c, lane, phys, fst, lane_f):
 def _enter_chunk(c, phys, lanes, lane_i, lane_f, ist, fst, ctl, alpha, tgt, peak, peak_col,
                  nvoices):
     """Copy the chunk's per-string controls, constants, gains and peaks into its lanes
-    (structure of arrays, so the per-sample work runs 8-wide); count
+    (structure of arrays, so the per-sample work runs LANES-wide); count
     exponential-law lanes and note whether a sounding lane is dirty."""
     n_exp = 0
     dirty = 0
@@ -405,7 +405,7 @@ def process_chunk(n, start, c, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl,
 
     While the chunk runs, its strings' controls, friction constants, stick/slip
     states, gains and peaks live in its lanes of ``lane_f`` (``_enter_chunk``,
-    written back by ``_leave_chunk``), so every step of a sample is an 8-wide
+    written back by ``_leave_chunk``), so every step of a sample is a LANES-wide
     pass; scalar code runs only for what is rare (a control tick, the
     exponential law, the limiter above its knee, a broken state). No per-string
     call per sample: passing an array to a compiled call costs two atomic
@@ -442,9 +442,11 @@ def process_chunk(n, start, c, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl,
         lane_i[c, LI_HPOS] = lane_i[c, LI_HPOS] + 1 if lane_i[c, LI_HPOS] + 1 < ntaps else 0
         body_pass(n_res, body_lanes, b_off, lane_f, f_off + LF_BRIDGE, f_off + LF_DIRECT,
                   f_off + LF_YB)
+        lane_f[c, LF_MIX] = mix_bridge[o]
+        lane_f[c, LF_MIX + 1] = mix_body[o]
         if output_pass(lane_f, f_off, bridge_scale, body_scale) == 0:
-            mix_bridge[o] += lane_f[c, LF_MIX]
-            mix_body[o] += lane_f[c, LF_MIX + 1]
+            mix_bridge[o] = lane_f[c, LF_MIX]
+            mix_body[o] = lane_f[c, LF_MIX + 1]
         else:
             output_lanes(c, o, lanes, lane_i, lane_f, body_lanes, ist, fst, bridge_scale,
                          body_scale, mix_body, mix_bridge)

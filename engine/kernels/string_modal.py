@@ -561,10 +561,25 @@ def fir_velocity(phys, hist, pos, ntaps):
     ``hist`` is a ring of 2 * FIR_MAX written twice (at pos and pos + ntaps), so
     the taps read one contiguous run backwards from pos + ntaps - 1.
     """
-    acc = 0.0
-    for m in range(1, ntaps):
-        acc += phys[P_FIR0 + m] * hist[pos + ntaps - m]
-    return acc
+    # Four partial sums (taps m, m+1, m+2, m+3 each into their own), then a remainder
+    # into the first, added pairwise: a 16-tap sum as one serial chain of adds is the
+    # longest latency in a sample. lanes_simd.fir_pass sums in the same order.
+    a0 = 0.0
+    a1 = 0.0
+    a2 = 0.0
+    a3 = 0.0
+    top = pos + ntaps
+    m = 1
+    while m + 3 < ntaps:
+        a0 += phys[P_FIR0 + m] * hist[top - m]
+        a1 += phys[P_FIR0 + m + 1] * hist[top - m - 1]
+        a2 += phys[P_FIR0 + m + 2] * hist[top - m - 2]
+        a3 += phys[P_FIR0 + m + 3] * hist[top - m - 3]
+        m += 4
+    while m < ntaps:
+        a0 += phys[P_FIR0 + m] * hist[top - m]
+        m += 1
+    return (a0 + a1) + (a2 + a3)
 
 
 @helper(fastmath=False)

@@ -34,7 +34,7 @@ RATE = 48000.0
 CEILING_FRACTION = 0.5            # polyphony ceiling: p99 block time under half the period
 FLOPS_PER_MODE = 9.0              # per sample: 2 passes over the modes (see string_modal)
 FLOPS_FIXED = 80.0                # friction solve, smoothing, body bank, output
-CORE_PEAK_GFLOPS = 106.0          # PHYSICS.md 7: AVX-512 peak of one core here
+FMA_PORTS = 2                     # fused multiply-add units per core (x86 since Haswell, NEON)
 NOTE_VELOCITY = 0.5               # 1 - s + 2 s v = 1: the note plays the controls as set
 SETTLE_S = 0.5                    # untimed audio after a note-on: the attack and the ear settle
 
@@ -42,6 +42,30 @@ SETTLE_S = 0.5                    # untimed audio after a note-on: the attack an
 # (string preset, finger stop in semitones, label) through the single-string renderer.
 ISSUE11_ENGINE_NOTES = (("violin", 55, "open G3"), ("violin", 88, "stopped E6"))
 ISSUE11_RENDER_NOTES = (("violin-g", 0.0, "open G3"), ("violin-e", 12.0, "stopped E6"))
+
+
+def core_clock_ghz() -> float | None:
+    """The core's clock as the kernel reports it (Linux /proc/cpuinfo), or None."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("cpu MHz"):
+                    return float(line.split(":")[1]) / 1000.0
+    except (OSError, ValueError):
+        pass
+    return None
+
+
+def core_peak_gflops() -> float | None:
+    """float64 peak of one core for numba's target: FMA ports x lanes x 2 flops x clock
+    (PHYSICS.md 7 quotes 106 for the AVX-512 Xeon); None if the clock is unknown."""
+    from ..kernels import _target
+
+    clock = core_clock_ghz()
+    bits, fma = _target.vector_bits(*_target.numba_target())
+    if clock is None:
+        return None
+    return FMA_PORTS * (bits // 64) * (2 if fma else 1) * clock
 
 
 def _bowing_row(pre) -> np.ndarray:
@@ -77,6 +101,7 @@ def per_voice_cost(preset_or_name="violin-g", sample_rate_hz: float = RATE, *,
     ns = statistics.median(times)
     modes = voice.mode_count
     flops = (FLOPS_PER_MODE * modes + FLOPS_FIXED) * oversample
+    peak = core_peak_gflops()
     return {
         "preset": pre.name, "sample_rate_hz": sample_rate_hz, "block": block,
         "pitch_semitones": float(pitch_semitones), "oversample": int(oversample),
@@ -84,7 +109,7 @@ def per_voice_cost(preset_or_name="violin-g", sample_rate_hz: float = RATE, *,
         "ns_per_sample_min": min(times), "ns_per_sample_max": max(times),
         "real_time_factor": 1e9 / (ns * sample_rate_hz), "repeats": repeats,
         "flops_per_sample": flops,
-        "fraction_of_peak": flops / ns / CORE_PEAK_GFLOPS,
+        "fraction_of_peak": None if peak is None else flops / ns / peak,
     }
 
 

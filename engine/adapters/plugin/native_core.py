@@ -774,8 +774,47 @@ def _compile_fresh(kernel_py: Path, out_obj: Path, cpu: str, keep_ir: bool) -> d
 
 
 # --- the build ----------------------------------------------------------------------------------
-def _run(cmd, cwd=None):
-    proc = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True)
+def _target_lanes(cpu: str) -> int:
+    """The lanes kernel's width when numba compiles for ``cpu``."""
+    import llvmlite.binding as ll
+    from numba.core.codegen import get_host_cpu_features
+
+    from ...kernels import _target
+
+    if cpu == "native":
+        name, feats = ll.get_host_cpu_name(), get_host_cpu_features()
+    else:
+        name, feats = _cpu_options(cpu)
+    bits, _ = _target.vector_bits(ll.get_process_triple(), name, feats)
+    return max(2, bits // 64)
+
+
+def _this_process_lanes() -> int:
+    from ...kernels import string_lanes as SL
+
+    return SL.LANES
+
+
+def _build_in_target(presets, out: Path, cpu: str, rates, cc: str, shared: bool,
+                     cache_dir) -> Path:
+    env = dict(os.environ, UNDERTONE_CORE_IN_TARGET="1", UNDERTONE_PREBUILD="0")
+    if cpu == "native":
+        env.pop("NUMBA_CPU_NAME", None)
+        env.pop("NUMBA_CPU_FEATURES", None)
+    else:
+        env["NUMBA_CPU_NAME"], env["NUMBA_CPU_FEATURES"] = cpu, _cpu_options(cpu)[1] or "+sse2"
+    cmd = [sys.executable, "-m", "undertone.engine.adapters.plugin.native_core", "--presets",
+           *presets, "-o", str(out), "--cpu", cpu, "--cc", cc, "--rates", *map(str, rates)]
+    if cache_dir is not None:
+        cmd += ["--cache-dir", str(cache_dir)]
+    if not shared:
+        cmd.append("--static-only")
+    _run(cmd, env=env)
+    return out / "libundertone_core.a"
+
+
+def _run(cmd, cwd=None, env=None):
+    proc = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True)
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(map(str, cmd))} failed:\n{proc.stdout}\n{proc.stderr}")
     return proc.stdout
@@ -796,6 +835,12 @@ def build_core(presets, out_dir, *, cpu: str = "native", rates=DEFAULT_RATES,
     cc = cc or find_compiler()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    if _target_lanes(cpu) != _this_process_lanes():
+        # The baked arrays are laid out in chunks of the kernels' lane width, which
+        # follows the CPU they are compiled for: bake where numba targets that CPU.
+        if os.environ.get("UNDERTONE_CORE_IN_TARGET"):
+            raise RuntimeError(f"numba's target in this process does not give {cpu}'s lane width")
+        return _build_in_target(presets, out, cpu, rates, cc, shared, cache_dir)
     times = {}
     t0 = time.perf_counter()
     baked = bake(presets, rates)
@@ -849,6 +894,9 @@ def main(argv=None) -> int:
     ap.add_argument("--cpu", default="native", help=f"native or a CPU name ({PORTABLE_CPU})")
     ap.add_argument("--rates", nargs="+", type=float, default=list(DEFAULT_RATES))
     ap.add_argument("--compile-kernels", nargs="+", help=argparse.SUPPRESS)
+    ap.add_argument("--cc", help=argparse.SUPPRESS)
+    ap.add_argument("--cache-dir", help=argparse.SUPPRESS)
+    ap.add_argument("--static-only", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.compile_kernels:
         kernel_py, out_obj, cpu, report, *rest = args.compile_kernels
@@ -857,7 +905,8 @@ def main(argv=None) -> int:
         return 0
     from ...model import presets as PR
     names = args.presets or PR.available()
-    path = build_core(names, args.out, cpu=args.cpu, rates=args.rates)
+    path = build_core(names, args.out, cpu=args.cpu, rates=args.rates, cc=args.cc,
+                      shared=not args.static_only, cache_dir=args.cache_dir)
     info = json.loads((Path(args.out) / "build.json").read_text())
     sys.stdout.write(f"{path}\n{json.dumps(info['times'])}\n{json.dumps(info['sizes'])}\n")
     return 0
