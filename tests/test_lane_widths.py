@@ -128,3 +128,17 @@ def test_lanes_kernel_matches_the_one_string_kernel_at_width_2():
                           capture_output=True, text=True, timeout=900, cwd=HERE.parent)
     assert proc.returncode == 0, proc.stdout[-3000:]
     assert " passed" in proc.stdout and "failed" not in proc.stdout
+
+
+@x86_only
+def test_the_plugin_core_is_baked_at_its_own_cpu_s_width():
+    """The native core's arrays are laid out in chunks of the width its kernels are
+    compiled for, so build_core bakes in a process targeting that CPU whenever it
+    differs from this one (an x86-64 core built here has chunks of 2; checked bit for
+    bit against the SSE2 engine when this was written)."""
+    from undertone.engine.adapters.plugin import native_core as NC
+
+    assert NC._target_lanes("x86-64") == 2
+    assert NC._target_lanes(NC.PORTABLE_CPU) == 4
+    if os.environ.get("NUMBA_CPU_NAME") is None and os.environ.get("NUMBA_CPU_FEATURES") is None:
+        assert NC._target_lanes("native") == SL.LANES
