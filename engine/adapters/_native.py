@@ -268,6 +268,30 @@ def call_u64(typingctx, fn):
 
 
 @intrinsic
+def call_i32_i32_ptr(typingctx, fn, a, b):
+    """``int fn(int a, void* b)`` (clock_gettime) -> int64."""
+    def codegen(context, builder, sig, args):
+        fnty = ir.FunctionType(_I32, [_I32, _I8P])
+        pa = builder.trunc(args[1], _I32) if args[1].type.width > 32 else args[1]
+        res = builder.call(_fnptr(builder, args[0], fnty), [pa, builder.inttoptr(args[2], _I8P)])
+        return builder.sext(res, _I64)
+
+    return types.int64(types.int64, a, types.int64), codegen
+
+
+@intrinsic
+def address_of(typingctx, ptr):
+    """``void*`` -> its address as int64 (the reverse of :func:`voidptr`)."""
+    if not isinstance(ptr, types.RawPointer):
+        return None
+
+    def codegen(context, builder, sig, args):
+        return builder.ptrtoint(args[0], _I64)
+
+    return types.int64(ptr), codegen
+
+
+@intrinsic
 def fence_acquire(typingctx):
     """Reads after this see what the other thread wrote before its release fence."""
     def codegen(context, builder, sig, args):
@@ -356,4 +380,5 @@ def python_api_calls(llvm_ir: str) -> list[str]:
 
 __all__ = ["LibJack", "load_libjack", "CEntryPoint", "python_api_calls", "voidptr",
            "call_ptr_ptr_u32", "call_u32_ptr", "call_i32_ptr_ptr_u32", "call_u64",
+           "call_i32_i32_ptr", "address_of",
            "fence_acquire", "fence_release"]

@@ -106,6 +106,12 @@ T_N_OUT = 7
 T_MAX_BLOCK = 8
 T_BLOCK_RING = 9
 T_POST_RING = 10
+# Slots 11..15 belong to the PortAudio callback (engine/adapters/portaudio_rt.py), which
+# shares this table and the period pieces below: its clock and the stream's rate.
+T_FN_CLOCK = 11          # clock_gettime's address (0: durations not measured)
+T_CLOCK_ID = 12          # CLOCK_MONOTONIC
+T_RATE_HZ = 13           # the stream's sample rate, frames per second
+T_TIMESPEC = 14          # two words: the audio thread's struct timespec
 T_OUT_PORT = 16          # T_OUT_PORT + c: output port c
 T_ARRAYS = T_OUT_PORT + MAX_OUTPUTS
 DESC = 4                 # per array: address, shape[0], shape[1], shape[2]
@@ -262,40 +268,12 @@ def _run_engine(tab, frames, out, events, n_events):
         _f64_1(tab, S_MIX_BRIDGE), _f64_2(tab, S_PROBE_V), _u8_2(tab, S_PROBE_STICK))
 
 
-@njit(**CALLBACK)
-def _process(nframes, arg):
-    """[audio-thread] JACK's process callback: one period in, every port buffer filled."""
-    tab = carray(arg, (TABLE_SIZE,), np.int64)
-    ctr = _i64_1(tab, S_CTR)
-    offline = ctr[C_OFFLINE] != 0
-    t0 = 0
-    if not offline:
-        t0 = N.call_u64(tab[T_FN_GET_TIME])
-    n = np.int64(nframes)
-    n_out = tab[T_N_OUT]
-    events = _f64_2(tab, S_EVENTS)
-    out = _f32_2(tab, S_OUT)
+@helper
+def _begin_period(tab, ctr, events, offline):
+    """[audio-thread] The start of every period, whatever the driver: the stop request
+    (an all-notes-off row) and the rows the main thread posted, at offset 0.
+    Returns (stop stage for this period, rows in ``events``)."""
     n_ev = 0
-
-    # Missed periods: the cycle's frame time advances by exactly one period per call.
-    # A cycle JACK ran without us is time the engine never saw: everything still
-    # sounding is a period late from then on (until it is silenced), so log where.
-    if not offline:
-        frame = N.call_u32_ptr(tab[T_FN_LAST_FRAME_TIME], tab[T_CLIENT])
-        if ctr[C_CALLBACKS] == 0:
-            ctr[C_FIRST_FRAME] = frame
-        elif n > 0:
-            step = (frame - ctr[C_LAST_FRAME]) & U32_MASK
-            if step != n:
-                lost = max(step // n - 1, 0)
-                ctr[C_MISSED] += lost
-                misses = _i64_2(tab, S_MISSES)
-                row = ctr[C_MISS_EVENTS] % misses.shape[0]
-                misses[row, 0] = frame
-                misses[row, 1] = lost
-                ctr[C_MISS_EVENTS] += 1
-        ctr[C_LAST_FRAME] = frame
-
     # Stopping: an all-notes-off and a fade in one period, then silence.
     stage = ctr[C_STOP_STAGE]
     if stage == 0 and ctr[C_STOP_REQ] != 0:
@@ -322,44 +300,42 @@ def _process(nframes, arg):
             tail += 1
         N.fence_release()        # done reading the rows before the writer may reuse them
         ctr[C_POST_TAIL] = tail
+    return stage, n_ev
 
-    # MIDI: every event of this period, at its own frame.
+
+@helper
+def _offline_midi(tab, ctr, events, n_ev):
+    """[main-thread, offline period] The queued (frame, bytes) messages, translated."""
     tstate = _i64_1(tab, S_TSTATE)
     tfloat = _f64_1(tab, S_TFLOAT)
     maps = _f64_2(tab, S_MAPS)
-    if offline:
-        lens = _i64_2(tab, S_OMIDI_LEN)
-        msgs = _u8_2(tab, S_OMIDI)
-        count = min(ctr[C_OFFLINE_MIDI], lens.shape[0])
-        for i in range(count):
-            n_ev = MK.translate_bytes(msgs[i], lens[i, OM_SIZE], lens[i, OM_TIME], tstate,
-                                      tfloat, maps, events, n_ev)
-            ctr[C_MIDI_EVENTS] += 1
-    elif tab[T_MIDI_PORT] != 0:
-        mbuf = N.call_ptr_ptr_u32(tab[T_FN_PORT_GET_BUFFER], tab[T_MIDI_PORT], nframes)
-        if mbuf != 0:
-            midi_ev = _i64_1(tab, S_MIDI_EV)
-            ev_addr = tab[S_MIDI_EV]
-            count = N.call_u32_ptr(tab[T_FN_MIDI_EVENT_COUNT], mbuf)
-            for i in range(count):
-                if N.call_i32_ptr_ptr_u32(tab[T_FN_MIDI_EVENT_GET], ev_addr, mbuf, i) != 0:
-                    continue
-                t = midi_ev[N.MIDI_EVENT_TIME] & U32_MASK
-                size = midi_ev[N.MIDI_EVENT_SIZE]
-                data = midi_ev[N.MIDI_EVENT_BUFFER]
-                if data == 0 or size <= 0:
-                    continue
-                msg = carray(N.voidptr(data), (size,), np.uint8)
-                n_ev = MK.translate_bytes(msg, size, t, tstate, tfloat, maps, events, n_ev)
-                ctr[C_MIDI_EVENTS] += 1
+    lens = _i64_2(tab, S_OMIDI_LEN)
+    msgs = _u8_2(tab, S_OMIDI)
+    count = min(ctr[C_OFFLINE_MIDI], lens.shape[0])
+    for i in range(count):
+        n_ev = MK.translate_bytes(msgs[i], lens[i, OM_SIZE], lens[i, OM_TIME], tstate,
+                                  tfloat, maps, events, n_ev)
+        ctr[C_MIDI_EVENTS] += 1
+    return n_ev
+
+
+@helper
+def _render_period(tab, ctr, n, events, n_ev, stage, offline, interleaved):
+    """[audio-thread] Run the engine over the period's ``n`` frames and fill the whole
+    output: the offline buffer, else the interleaved float32 buffer at address
+    ``interleaved`` (n x T_N_OUT, PortAudio), else (0) every JACK output port.
+
+    The engine runs in chunks of at most max_block, events moved to their chunk.
+    The rows are in time order: stop and posted rows at 0 first, then the MIDI
+    events in time order. ``stage`` 1 fades the period out, 2 writes silence;
+    the stage reached is stored in C_STOP_STAGE."""
+    tstate = _i64_1(tab, S_TSTATE)
     dropped = tstate[MK.T_DROPPED]       # the translator counts what did not fit
     if dropped != 0:
         ctr[C_DROPPED] += dropped
         tstate[MK.T_DROPPED] = 0
-
-    # Audio: the engine in chunks of at most max_block, events moved to their chunk.
-    # The rows are in time order: stop and posted rows at 0 first, then the MIDI
-    # events, which JACK keeps sorted by time.
+    n_out = tab[T_N_OUT]
+    out = _f32_2(tab, S_OUT)
     max_block = tab[T_MAX_BLOCK]
     chunk = _f64_2(tab, S_CHUNK)
     if n > max_block:
@@ -392,10 +368,14 @@ def _process(nframes, arg):
             for i in range(min(frames, oout.shape[0] - start)):
                 for c in range(out.shape[1]):
                     oout[start + i, c] = out[i, c]
+        elif interleaved != 0:
+            dst = carray(N.voidptr(interleaved), (n, n_out), np.float32)
+            for i in range(frames):
+                for c in range(n_out):
+                    dst[start + i, c] = out[i, min(c, out.shape[1] - 1)]
         else:
             for c in range(n_out):
-                buf = N.call_ptr_ptr_u32(tab[T_FN_PORT_GET_BUFFER], tab[T_OUT_PORT + c],
-                                         nframes)
+                buf = N.call_ptr_ptr_u32(tab[T_FN_PORT_GET_BUFFER], tab[T_OUT_PORT + c], n)
                 if buf == 0:
                     continue
                 dst = carray(N.voidptr(buf), (n,), np.float32)
@@ -406,6 +386,67 @@ def _process(nframes, arg):
     if stage == 1:
         stage = 2
     ctr[C_STOP_STAGE] = stage
+
+
+@njit(**CALLBACK)
+def _process(nframes, arg):
+    """[audio-thread] JACK's process callback: one period in, every port buffer filled."""
+    tab = carray(arg, (TABLE_SIZE,), np.int64)
+    ctr = _i64_1(tab, S_CTR)
+    offline = ctr[C_OFFLINE] != 0
+    t0 = 0
+    if not offline:
+        t0 = N.call_u64(tab[T_FN_GET_TIME])
+    n = np.int64(nframes)
+    events = _f64_2(tab, S_EVENTS)
+
+    # Missed periods: the cycle's frame time advances by exactly one period per call.
+    # A cycle JACK ran without us is time the engine never saw: everything still
+    # sounding is a period late from then on (until it is silenced), so log where.
+    if not offline:
+        frame = N.call_u32_ptr(tab[T_FN_LAST_FRAME_TIME], tab[T_CLIENT])
+        if ctr[C_CALLBACKS] == 0:
+            ctr[C_FIRST_FRAME] = frame
+        elif n > 0:
+            step = (frame - ctr[C_LAST_FRAME]) & U32_MASK
+            if step != n:
+                lost = max(step // n - 1, 0)
+                ctr[C_MISSED] += lost
+                misses = _i64_2(tab, S_MISSES)
+                row = ctr[C_MISS_EVENTS] % misses.shape[0]
+                misses[row, 0] = frame
+                misses[row, 1] = lost
+                ctr[C_MISS_EVENTS] += 1
+        ctr[C_LAST_FRAME] = frame
+
+    stage, n_ev = _begin_period(tab, ctr, events, offline)
+
+    # MIDI: every event of this period, at its own frame.
+    if offline:
+        n_ev = _offline_midi(tab, ctr, events, n_ev)
+    elif tab[T_MIDI_PORT] != 0:
+        tstate = _i64_1(tab, S_TSTATE)
+        tfloat = _f64_1(tab, S_TFLOAT)
+        maps = _f64_2(tab, S_MAPS)
+        mbuf = N.call_ptr_ptr_u32(tab[T_FN_PORT_GET_BUFFER], tab[T_MIDI_PORT], nframes)
+        if mbuf != 0:
+            midi_ev = _i64_1(tab, S_MIDI_EV)
+            ev_addr = tab[S_MIDI_EV]
+            count = N.call_u32_ptr(tab[T_FN_MIDI_EVENT_COUNT], mbuf)
+            for i in range(count):
+                if N.call_i32_ptr_ptr_u32(tab[T_FN_MIDI_EVENT_GET], ev_addr, mbuf, i) != 0:
+                    continue
+                t = midi_ev[N.MIDI_EVENT_TIME] & U32_MASK
+                size = midi_ev[N.MIDI_EVENT_SIZE]
+                data = midi_ev[N.MIDI_EVENT_BUFFER]
+                if data == 0 or size <= 0:
+                    continue
+                msg = carray(N.voidptr(data), (size,), np.uint8)
+                n_ev = MK.translate_bytes(msg, size, t, tstate, tfloat, maps, events, n_ev)
+                ctr[C_MIDI_EVENTS] += 1
+
+    # Audio: the engine in chunks of at most max_block, into every port buffer.
+    _render_period(tab, ctr, n, events, n_ev, stage, offline, 0)
 
     # Timing: this period's duration into the ring.
     if not offline:

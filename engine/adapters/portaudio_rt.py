@@ -1,0 +1,413 @@
+"""Real-time playing through PortAudio: a GIL-free stream callback that runs the engine.
+
+Callback rules (the audio thread; everything in ``_pa_process`` and what it calls):
+
+* no allocation, no I/O, no logging, no blocking locks, no Python objects, no GIL;
+* always fill the whole interleaved output buffer, every callback, whatever
+  happens (stopping, no voices, more frames than the engine's max_block);
+* state crosses threads only through preallocated arrays: single-writer
+  counters, and the single-producer/single-consumer post ring with fences.
+
+The same design as the JACK client (engine/adapters/jack_rt.py; measured facts in
+shared/REALTIME.md): a Python PortAudio callback (sounddevice) waits for the GIL
+whenever another Python thread runs and loses a third of its periods; a
+compiled callback registered with PortAudio directly does not. So the
+``PaStreamCallback`` is an ``@njit`` kernel behind a C entry point
+(``_native.CEntryPoint``, no numba cfunc wrapper: its error path takes the GIL),
+and its state is jack_rt's :class:`~engine.adapters.jack_rt.CallbackState`: one
+int64 table of array addresses, passed as PortAudio's ``userData``. The period
+itself is jack_rt's: ``_begin_period`` (stop request, posted rows) and
+``_render_period`` (the engine in chunks of max_block, the fade at stop), here
+writing PortAudio's interleaved float32 buffer instead of JACK ports. The
+compiled callback contains no call into the Python C API;
+tests/test_portaudio_rt.py checks the IR.
+
+Per callback:
+
+1. count PortAudio's output-underflow flag (``xruns``) and irregular steps of
+   ``timeInfo->outputBufferDacTime`` (``missed_periods``: the host ran a period
+   without us);
+2. apply events posted by the main thread (``post_events``) at offset 0;
+3. run the engine and fill every frame of every channel;
+4. record its own duration (``clock_gettime(CLOCK_MONOTONIC)`` through its raw
+   address, microseconds) and count the callback.
+
+Device loss: PortAudio stops calling (its stream turns inactive, or the host
+just stops). ``PortAudioStream.alive()`` says so -- Pa_IsStreamActive, the
+stream-finished callback (``_pa_finished``, compiled the same way) without a
+stop request, or no callback for ``STALL_S`` -- so ``play`` ends with one line
+instead of hanging.
+
+Lifecycle (CLAP-style): ``PortAudioStream(engine, ...)`` [main-thread] picks and
+checks the device and builds the state; ``start()`` [main-thread] compiles or
+loads and warms every kernel, opens and starts the stream; ``stop()``
+[main-thread] fades out through an all-notes-off in the callback, stops and
+closes. While started, the engine belongs to the audio thread: change it with
+``post_events``.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+import time
+
+import numpy as np
+from numba import carray, njit, types
+
+from ..errors import DeviceError, ParameterError
+from ..kernels import midi_kernel as MK
+from ..runtime import events as E
+from . import _native as N
+from . import _portaudio as P
+from . import jack_rt as J
+
+log = logging.getLogger(__name__)
+
+STOP_TIMEOUT_S = 1.0
+STOP_PERIODS = 3         # periods to let the faded period reach the device
+STALL_S = 1.0            # no callback for this long while started: the device is gone
+CHANNELS = 2
+
+_ULONG = types.uint64 if ctypes.sizeof(ctypes.c_ulong) == 8 else types.uint32
+# int PaStreamCallback(const void *input, void *output, unsigned long frameCount,
+#                      const PaStreamCallbackTimeInfo *timeInfo,
+#                      PaStreamCallbackFlags statusFlags, void *userData)   (portaudio.h)
+PA_PROCESS_ARGS = (types.voidptr, types.voidptr, _ULONG, types.voidptr, _ULONG,
+                   types.voidptr)
+# void PaStreamFinishedCallback(void *userData)
+PA_FINISHED_ARGS = (types.voidptr,)
+TI_OUTPUT_DAC = 2        # PaStreamCallbackTimeInfo: inputBufferAdcTime, currentTime, outputBufferDacTime
+PA_CALLBACK = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_ulong,
+                               ctypes.c_void_p, ctypes.c_ulong, ctypes.c_void_p)
+NS_PER_US = 1000
+US_PER_S = 1_000_000
+
+
+@njit(**J.KERNEL)
+def _clock_us(tab):
+    """[audio-thread] CLOCK_MONOTONIC in microseconds (0 without a clock)."""
+    if tab[J.T_FN_CLOCK] == 0:
+        return 0
+    ts = tab.ctypes.data + 8 * J.T_TIMESPEC
+    N.call_i32_i32_ptr(tab[J.T_FN_CLOCK], tab[J.T_CLOCK_ID], ts)
+    return tab[J.T_TIMESPEC] * US_PER_S + tab[J.T_TIMESPEC + 1] // NS_PER_US
+
+
+@njit(**J.CALLBACK)
+def _pa_process(inp, outp, frames, time_info, flags, arg):
+    """[audio-thread] PortAudio's stream callback: ``frames`` interleaved frames filled."""
+    tab = carray(arg, (J.TABLE_SIZE,), np.int64)
+    ctr = J._i64_1(tab, J.S_CTR)
+    offline = ctr[J.C_OFFLINE] != 0
+    t0 = 0
+    n = np.int64(frames)
+    events = J._f64_2(tab, J.S_EVENTS)
+    if not offline:
+        t0 = _clock_us(tab)
+        if np.int64(flags) & P.PA_OUTPUT_UNDERFLOW:
+            ctr[J.C_XRUNS] += 1
+        # Missed periods: the DAC time of the buffer moves on by one period per call.
+        # PortAudio's times are host estimates (jittery within a period), so the step
+        # is rounded to whole periods.
+        ti = carray(time_info, (3,), np.float64)
+        frame = np.int64(ti[TI_OUTPUT_DAC] * tab[J.T_RATE_HZ] + 0.5)
+        if ctr[J.C_CALLBACKS] == 0:
+            ctr[J.C_FIRST_FRAME] = frame
+        elif n > 0:
+            periods = (frame - ctr[J.C_LAST_FRAME] + n // 2) // n
+            if periods > 1:
+                lost = periods - 1
+                ctr[J.C_MISSED] += lost
+                misses = J._i64_2(tab, J.S_MISSES)
+                row = ctr[J.C_MISS_EVENTS] % misses.shape[0]
+                misses[row, 0] = frame
+                misses[row, 1] = lost
+                ctr[J.C_MISS_EVENTS] += 1
+        ctr[J.C_LAST_FRAME] = frame
+
+    stage, n_ev = J._begin_period(tab, ctr, events, offline)
+    if offline:
+        n_ev = J._offline_midi(tab, ctr, events, n_ev)
+    J._render_period(tab, ctr, n, events, n_ev, stage, offline, N.address_of(outp))
+
+    if not offline:
+        dt = _clock_us(tab) - t0
+        ring = J._i64_1(tab, J.S_RING)
+        ring[ctr[J.C_CALLBACKS] % ring.shape[0]] = dt
+        if dt > ctr[J.C_BLOCK_MAX_US]:
+            ctr[J.C_BLOCK_MAX_US] = dt
+        ctr[J.C_CALLBACKS] += 1
+    return np.int32(P.PA_CONTINUE)
+
+
+@njit(**J.CALLBACK)
+def _pa_finished(arg):
+    """[any-thread] PortAudio's stream-finished callback: without our stop request,
+    the device went away."""
+    ctr = carray(arg, (J.N_COUNTERS,), np.int64)
+    if ctr[J.C_STOP_REQ] == 0:
+        ctr[J.C_SHUTDOWN] = 1
+
+
+_ENTRIES: dict = {}
+
+
+def entry_points() -> dict:
+    """[main-thread] The C entries, compiled (or loaded) once per process:
+    "process" (a PaStreamCallback) and "finished" (a PaStreamFinishedCallback)."""
+    if not _ENTRIES:
+        J.entry_points()              # the post ring's main-thread side
+        _ENTRIES["process"] = N.CEntryPoint(_pa_process, PA_PROCESS_ARGS,
+                                            "undertone_pa_process")
+        _ENTRIES["finished"] = N.CEntryPoint(_pa_finished, PA_FINISHED_ARGS,
+                                             "undertone_pa_finished", void_return=True)
+    return _ENTRIES
+
+
+def _clock_address() -> tuple[int, int]:
+    """(clock_gettime's address, CLOCK_MONOTONIC) from the C library; (0, 0) without."""
+    try:
+        libc = ctypes.CDLL(None)
+        fn = libc.clock_gettime
+        return ctypes.cast(fn, ctypes.c_void_p).value or 0, int(time.CLOCK_MONOTONIC)
+    except (OSError, AttributeError):
+        return 0, 0
+
+
+class PortAudioStream:
+    """The engine as a PortAudio output stream, its callback compiled.
+
+    ``device`` and ``host_api``: a name or an index as ``undertone devices`` lists
+    them (None: the default output, of the host API if given). ``sample_rate_hz``:
+    None for the device's default rate. ``block_size``: frames per callback
+    (PortAudio adapts the host's buffers to it). If ``engine`` is active, its rate
+    must be the stream's; if not, it is activated with that rate, max_block =
+    ``block_size`` and 2 channels. ``client_name``: the JACK client name when
+    PortAudio's JACK host API is the first to start PortAudio in this process.
+
+    Raises DeviceError (one line) when PortAudio is missing, the device does not
+    exist or refuses the settings.
+    """
+
+    def __init__(self, engine, *, device=None, host_api=None, sample_rate_hz=None,
+                 block_size: int = 128, client_name: str = "undertone", mappings=None):
+        """[main-thread] Find and check the device; build the callback's state."""
+        self._stream = None
+        self._started = False
+        self._closed = False
+        if not isinstance(block_size, int) or not (1 <= block_size <= 8192):
+            raise ParameterError(f"block_size {block_size!r} is out of range; allowed "
+                                 f"1 .. 8192 frames")
+        self.engine = engine
+        self.block_size = block_size
+        self._pa = P.load(client_name)
+        self.device = P.find_output(self._pa, None if device is None else str(device),
+                                    None if host_api is None else str(host_api))
+        rate = self.device.default_sample_rate_hz if sample_rate_hz is None else sample_rate_hz
+        self.sample_rate = float(rate)
+        self.channels = min(CHANNELS, self.device.max_output_channels)
+        P.check_output(self._pa, self.device, self.channels, self.sample_rate)
+        if engine.active:
+            if engine.sample_rate_hz != self.sample_rate:
+                raise DeviceError(f"the stream runs at {self.sample_rate:g} Hz but the engine "
+                                  f"is active at {engine.sample_rate_hz:g} Hz")
+        else:
+            engine.activate(self.sample_rate, block_size, channels=2)
+        self.state = J.CallbackState(engine, mappings=mappings)
+        t = self.state.table
+        t[J.T_N_OUT] = self.channels
+        t[J.T_FN_CLOCK], t[J.T_CLOCK_ID] = _clock_address()
+        t[J.T_RATE_HZ] = int(round(self.sample_rate))
+        self.output_latency_s = float("nan")
+        self.jack_client_name = self._pa.jack_client_name()
+
+    # --- lifecycle ---------------------------------------------------------------------
+    def start(self) -> None:
+        """[main-thread, inactive] Compile or load and warm the callback, then open and
+        start the stream. Nothing is compiled once PortAudio calls us."""
+        if self._closed:
+            raise DeviceError("this PortAudio stream is closed; open a new PortAudioStream")
+        if self._started:
+            return
+        entries = entry_points()
+        self._entries = entries
+        N.lock_memory()
+        warm = min(self.block_size, self.state.oout.shape[0])
+        self.run_offline(warm, [(0, bytes((0xB0, 121, 0)))])
+        self.state.post_rows(np.zeros((0, E.EV_FIELDS)))
+        self.engine.reset()
+        MK.reset_translator(self.state.tstate, self.state.tfloat)
+        self.state.tstate[MK.T_DROPPED] = 0
+        self.state.reset_counters()
+        pa = self._pa
+        params = P.output_parameters(self.device, self.channels)
+        stream = ctypes.c_void_p()
+        with N.quiet_stderr():
+            err = pa.Pa_OpenStream(ctypes.byref(stream), None, ctypes.byref(params),
+                                   self.sample_rate, self.block_size, P.PA_DITHER_OFF,
+                                   entries["process"].address, self.state.address)
+        if err != P.PA_NO_ERROR:
+            raise DeviceError(f"cannot open audio output {self.device.index} "
+                              f"{self.device.name!r} ({self.device.host_api_name}) at "
+                              f"{self.sample_rate:g} Hz, {self.block_size} frames: "
+                              f"{pa.error_text(err)}")
+        self._stream = stream
+        pa.Pa_SetStreamFinishedCallback(stream, entries["finished"].address)
+        info = pa.Pa_GetStreamInfo(stream)
+        if info:
+            self.output_latency_s = float(info.contents.outputLatency)
+        with N.quiet_stderr():
+            err = pa.Pa_StartStream(stream)
+        if err != P.PA_NO_ERROR:
+            self._close_stream()
+            raise DeviceError(f"cannot start audio output {self.device.name!r}: "
+                              f"{pa.error_text(err)}")
+        self._started = True
+        self._last_progress = (0, time.monotonic())
+
+    def alive(self) -> bool:
+        """[main-thread, started] False once the device is gone: the stream turned
+        inactive, finished without a stop request, or no callback for STALL_S."""
+        if not self._started:
+            return False
+        ctr = self.state.ctr
+        if ctr[J.C_SHUTDOWN] or self._pa.Pa_IsStreamActive(self._stream) != 1:
+            return False
+        done, since = self._last_progress
+        now = time.monotonic()
+        if ctr[J.C_CALLBACKS] != done:
+            self._last_progress = (int(ctr[J.C_CALLBACKS]), now)
+            return True
+        return now - since < STALL_S
+
+    def post_events(self, rows) -> int:
+        """[main-thread] Send engine event rows (an EventBuffer or (n, 7) array) to the
+        callback; they apply at the start of the next callback. Returns how many were
+        queued (lock-free, never blocks)."""
+        if isinstance(rows, E.EventBuffer):
+            rows = rows.rows()
+        return self.state.post_rows(rows)
+
+    def stop(self) -> None:
+        """[main-thread] Fade out (all notes off in the callback), stop, close.
+
+        Within STOP_TIMEOUT_S plus a few periods; safe to call twice and after the
+        device has gone (then the stream is aborted, not drained). The engine is
+        reset afterwards (its parameters are kept)."""
+        if self._closed:
+            return
+        try:
+            if self._started and self.alive():
+                ctr = self.state.ctr
+                ctr[J.C_STOP_REQ] = 1
+                period_s = self.block_size / self.sample_rate
+                deadline = time.monotonic() + STOP_TIMEOUT_S
+                while ctr[J.C_STOP_STAGE] < 2 and time.monotonic() < deadline:
+                    time.sleep(period_s / 2)
+                time.sleep(STOP_PERIODS * period_s)
+        finally:
+            self._started = False
+            self._closed = True
+            self._close_stream()
+            if self.engine.active:
+                self.engine.reset()
+
+    def _close_stream(self) -> None:
+        if self._stream:
+            stream, self._stream = self._stream, None
+            self.state.ctr[J.C_STOP_REQ] = 1       # the finished callback: not a loss
+            with N.quiet_stderr():
+                self._pa.Pa_AbortStream(stream)
+                self._pa.Pa_CloseStream(stream)
+
+    close = stop
+
+    def __enter__(self):
+        self.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+
+    def __del__(self):
+        try:
+            self.stop()
+        except Exception:
+            pass
+
+    # --- offline -----------------------------------------------------------------------
+    def run_offline(self, nframes: int, midi=()) -> np.ndarray:
+        """[main-thread, not running] One callback period through the C entry, as
+        PortAudio calls it, without a stream; returns nframes x channels float32."""
+        return run_offline(self.state, nframes, midi)
+
+    # --- measurements ------------------------------------------------------------------
+    def block_times_us(self, first: int = 0, last: int | None = None) -> np.ndarray:
+        """[main-thread] Durations (microseconds) of callbacks first..last-1."""
+        done = int(self.state.ctr[J.C_CALLBACKS])
+        last = done if last is None else min(int(last), done)
+        first = max(int(first), last - J.BLOCK_RING, 0)
+        idx = np.arange(first, last) % J.BLOCK_RING
+        return self.state.ring[idx].astype(np.float64)
+
+    def stats(self) -> dict:
+        """[main-thread] Counters since start, block-time percentiles, and the output
+        latency PortAudio reports for the stream (Pa_GetStreamInfo)."""
+        ctr = self.state.ctr.copy()
+        us = self.block_times_us(0, int(ctr[J.C_CALLBACKS]))
+        p50, p99 = (np.percentile(us, [50, 99]) if us.size else (float("nan"), float("nan")))
+        return {
+            "driver": "portaudio",
+            "device": self.device.name,
+            "device_index": self.device.index,
+            "host_api": self.device.host_api_name,
+            "jack_client_name": self.jack_client_name,
+            "callbacks": int(ctr[J.C_CALLBACKS]),
+            "xruns": int(ctr[J.C_XRUNS]),
+            "missed_periods": int(ctr[J.C_MISSED]),
+            "midi_events": int(ctr[J.C_MIDI_EVENTS]),
+            "dropped_events": int(ctr[J.C_DROPPED]),
+            "chunked_periods": int(ctr[J.C_CHUNKED]),
+            "block_us_p50": float(p50),
+            "block_us_p99": float(p99),
+            "block_us_max": float(ctr[J.C_BLOCK_MAX_US]),
+            "buffer_size": self.block_size,
+            "sample_rate": self.sample_rate,
+            "output_latency_s": self.output_latency_s,
+            "device_lost": bool(ctr[J.C_SHUTDOWN]),
+        }
+
+    def __repr__(self) -> str:
+        state = "closed" if self._closed else ("running" if self._started else "open")
+        dev = getattr(self, "device", None)
+        return (f"PortAudioStream(device={getattr(dev, 'index', None)} "
+                f"{getattr(dev, 'name', '?')!r}, host_api={getattr(dev, 'host_api_name', '?')!r}"
+                f", {state}, sample_rate={getattr(self, 'sample_rate', 0):g}, "
+                f"block_size={getattr(self, 'block_size', 0)}, "
+                f"channels={getattr(self, 'channels', 0)}, "
+                f"output_latency_s={getattr(self, 'output_latency_s', float('nan')):.4f})")
+
+
+def run_offline(state: J.CallbackState, nframes: int, midi=()) -> np.ndarray:
+    """[main-thread] One period of the PortAudio callback through its C entry, without
+    a stream (warm-up, and tests that compare it with ``Engine.process``)."""
+    if not (0 <= nframes <= state.oout.shape[0]):
+        raise ParameterError(f"nframes {nframes} is out of range; allowed 0 .. "
+                             f"{state.oout.shape[0]} frames")
+    midi = list(midi)
+    if len(midi) > J.OFFLINE_MIDI:
+        raise ParameterError(f"{len(midi)} MIDI messages; at most {J.OFFLINE_MIDI} offline")
+    for i, (frame, data) in enumerate(midi):
+        data = bytes(data)[:J.OFFLINE_MIDI_BYTES]
+        state.omidi_len[i] = (frame, len(data))
+        state.omidi[i, : len(data)] = np.frombuffer(data, dtype=np.uint8)
+    state.ctr[J.C_OFFLINE_MIDI] = len(midi)
+    state.ctr[J.C_OFFLINE] = 1
+    try:
+        fn = PA_CALLBACK(entry_points()["process"].address)
+        fn(None, None, nframes, None, 0, state.address)
+    finally:
+        state.ctr[J.C_OFFLINE] = 0
+        state.ctr[J.C_OFFLINE_MIDI] = 0
+    return state.oout[:nframes].copy()
