@@ -49,17 +49,19 @@ def _jack() -> list[str]:
 
 
 def _portaudio() -> list[str]:
+    """Host APIs and outputs with PortAudio's indices (what --host-api and
+    --audio-device take)."""
+    from ..engine.adapters import _portaudio as PA
+    from ..engine.errors import DeviceError
+
     try:
-        import sounddevice as sd
-    except (ImportError, OSError) as exc:
+        pa = PA.load("undertone-devices")
+    except DeviceError as exc:
         return [f"(PortAudio not available: {exc})"]
-    lines = []
-    for i, d in enumerate(sd.query_devices()):
-        if d["max_output_channels"] > 0:
-            api = sd.query_hostapis(d["hostapi"])["name"]
-            lines.append(f"{i:3d} {d['name']} ({api}, {d['max_output_channels']} ch, "
-                         f"{d['default_samplerate']:.0f} Hz)")
-    return lines or ["(no output devices)"]
+    apis = PA.host_apis(pa)
+    lines = ["host APIs: " + ", ".join(f"{h.index} {h.name}" for h in apis)]
+    lines += [d.label() for d in PA.output_devices(pa)] or ["(no output devices)"]
+    return lines
 
 
 def _midi() -> list[str]:

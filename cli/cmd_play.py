@@ -1,11 +1,18 @@
 """``undertone play``: play a preset live from MIDI, through JACK or PortAudio.
 
-With ``--driver jack`` (the default) the audio callback is a compiled function
-that JACK calls directly and that never takes the GIL (engine/adapters/jack_rt.py);
-MIDI arrives through the client's own JACK MIDI port, sample-accurately, or from
-an ALSA/rtmidi port that a helper thread forwards. ``--driver portaudio`` uses
-sounddevice with a Python callback: it works, but a busy Python thread in the
-same process can make it drop out (shared/REALTIME.md).
+Both drivers run a compiled audio callback that never takes the GIL, so a busy
+Python thread in the same process cannot make it drop out (shared/REALTIME.md).
+With ``--driver jack`` JACK calls it directly (engine/adapters/jack_rt.py); MIDI
+arrives through the client's own JACK MIDI port, sample-accurately, or from an
+ALSA/rtmidi port that a helper thread forwards. With ``--driver portaudio``
+PortAudio calls it as its stream callback (engine/adapters/portaudio_rt.py) on
+any host API (CoreAudio, WASAPI, ALSA, JACK...); ``--audio-device`` and
+``--host-api`` pick the output by name or by the index ``undertone devices``
+shows. Without ``--driver``: jack when a JACK server answers, else portaudio.
+
+Ctrl-C fades out and closes within a second. A vanished audio device (the JACK
+server gone, the PortAudio stream stopped or silent) ends ``play`` with one
+line and exit status 2.
 
 Fail fast, say it once: every device the command needs (the JACK server, the
 MIDI backend and port, the PortAudio output) is checked before anything compiles
@@ -40,29 +47,61 @@ def register(sub) -> None:
                       help="MIDI input: a JACK MIDI port (connected sample-accurately) or an "
                            "ALSA/rtmidi port name")
     midi.add_argument("--virtual-midi", metavar="NAME", help="open a virtual rtmidi input port")
-    p.add_argument("--audio-device", metavar="DEVICE", help="PortAudio output device (name or index)")
-    p.add_argument("--driver", choices=("jack", "portaudio"), default="jack")
+    p.add_argument("--audio-device", metavar="DEVICE",
+                   help="PortAudio output device: a name (or a unique part of one) or an index "
+                        "as `undertone devices` lists them (default: the default output)")
+    p.add_argument("--host-api", metavar="API",
+                   help="PortAudio host API (name, a unique part of one, or index), e.g. ALSA, "
+                        "JACK, \"Core Audio\", WASAPI")
+    p.add_argument("--driver", choices=("jack", "portaudio"), default=None,
+                   help="audio driver (default: jack when a JACK server runs, else portaudio)")
     p.add_argument("--block-size", type=int, default=128, metavar="N",
-                   help="frames per block for PortAudio (JACK uses the server's period)")
-    p.add_argument("--sample-rate", type=float, default=48000.0, metavar="HZ",
-                   help="PortAudio sample rate (JACK uses the server's)")
+                   help="frames per callback for PortAudio, 1..8192 (JACK uses the server's "
+                        "period)")
+    p.add_argument("--sample-rate", type=float, default=None, metavar="HZ",
+                   help="PortAudio sample rate (default: the device's; JACK uses the server's)")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     p.add_argument("--stats", metavar="FILE.json", help="write callback statistics on exit")
     p.add_argument("--client-name", default="undertone", help="JACK client name")
     p.set_defaults(func=run)
 
 
+def default_driver(midi_in=None):
+    """[main-thread] ("jack", what the probe saw) when a JACK server answers a probe
+    client, else ("portaudio", None). One probe: preflight reuses what it saw."""
+    from ..engine.adapters import _native as N
+    from ..engine.adapters import preflight as P
+
+    try:
+        return "jack", P.jack_server(midi_in)
+    except DeviceError as exc:
+        text = str(exc)
+        if text == N.NO_SERVER_MESSAGE or text.startswith(N.NO_LIBJACK_MESSAGE):
+            return "portaudio", None
+        raise                    # a server, and --midi-in names one of its non-MIDI ports
+
+
 def run(args) -> int:
+    probe = None
+    if args.driver is None:
+        args.driver, probe = default_driver(args.midi_in)
     if args.duration is not None and not (0 < args.duration <= 24 * 3600):
         raise ParameterError(f"--duration {args.duration:g} s is out of range; allowed 0 < S <= "
                              f"86400 s")
-    if args.audio_device is not None and args.driver != "portaudio":
-        raise ParameterError(f"--audio-device {args.audio_device!r} is for --driver portaudio; "
-                             f"JACK connects to the system playback ports")
+    for name, value in (("--audio-device", args.audio_device), ("--host-api", args.host_api)):
+        if value is not None and args.driver != "portaudio":
+            raise ParameterError(f"{name} {value!r} is for --driver portaudio; JACK connects "
+                                 f"to the system playback ports")
+    if not (1 <= args.block_size <= 8192):
+        raise ParameterError(f"--block-size {args.block_size} is out of range; allowed 1 .. "
+                             f"8192 frames")
+    if args.sample_rate is not None and not (8000 <= args.sample_rate <= 384000):
+        raise ParameterError(f"--sample-rate {args.sample_rate:g} Hz is out of range; allowed "
+                             f"8000 .. 384000 Hz")
     if args.stats:
         check_output_path(args.stats, {".json": "JSON"})
     instrument = presets.load_instrument(args.preset)
-    devices = preflight(args)            # before anything compiles
+    devices = preflight(args, jack=probe)            # before anything compiles
     from ..engine.runtime.engine import Engine
 
     engine = Engine(instrument)
@@ -79,6 +118,8 @@ def run(args) -> int:
     if args.stats:
         with atomic_path(Path(args.stats)) as tmp:
             Path(tmp).write_text(json.dumps(stats, indent=2))
+    if stats.get("device_lost"):
+        raise DeviceError(stats["device_lost_message"])
     print(f"played {stats.get('seconds', 0):.1f} s: {stats.get('callbacks', 0)} callbacks, "
           f"{stats.get('xruns', 0)} xruns, {stats.get('midi_events', 0)} MIDI events, "
           f"block p99 {stats.get('block_us_p99', float('nan')):.0f} us")
@@ -97,35 +138,28 @@ class Devices:
     midi: object = None
 
 
-def preflight(args) -> Devices:
+def preflight(args, *, jack=None) -> Devices:
     """[main-thread] Check every device ``args`` needs, before anything compiles.
 
     Each failure is one DeviceError (one line, exit 2), raised within a second.
     Whether --midi-in names a JACK port is known only to a JACK client: the
-    probe client decides.
+    probe client decides (``jack``: what an earlier probe saw, reused).
     """
     from ..engine.adapters import preflight as P
 
     found = Devices()
     if args.driver == "jack":
-        found.jack = P.jack_server(args.midi_in)
+        found.jack = jack if jack is not None else P.jack_server(args.midi_in)
     else:
-        found.audio = P.portaudio_output(args.audio_device, args.sample_rate)
+        found.audio = P.portaudio_output(args.audio_device, args.sample_rate,
+                                         host_api=args.host_api,
+                                         client_name=args.client_name)
     jack_midi = found.jack is not None and found.jack.midi_source is not None
     if args.virtual_midi or (args.midi_in and not jack_midi):
         found.midi = P.rtmidi_input(
             args.midi_in, args.virtual_midi,
             jack_midi_outputs=found.jack.midi_outputs if found.jack is not None else None)
     return found
-
-
-def _wait(stop: threading.Event, duration) -> float:
-    t0 = time.monotonic()
-    while not stop.is_set():
-        if duration is not None and time.monotonic() - t0 >= duration:
-            break
-        stop.wait(0.05)
-    return time.monotonic() - t0
 
 
 def _play_jack(args, devices, engine, stop) -> dict:
@@ -148,13 +182,18 @@ def _play_jack(args, devices, engine, stop) -> dict:
         print(f"playing {engine.instrument.name} on JACK as {stream.client_name} "
               f"({stream.sample_rate} Hz, {stream.buffer_size} frames); MIDI in: "
               f"{stream.midi_port_name}; Ctrl-C stops", flush=True)
-        seconds = _wait(stop, args.duration)
+        from ..engine.adapters.jack_rt import C_SHUTDOWN
+        seconds = _wait_alive(lambda: not stream.state.ctr[C_SHUTDOWN], stop, args.duration)
     finally:
         if forwarder:
             forwarder.stop()
         stream.stop()
     stats = stream.stats()
     stats["seconds"] = seconds
+    if stats.get("server_shutdown"):
+        stats["device_lost"] = True
+        stats["device_lost_message"] = (f"the JACK server went away after {seconds:.1f} s "
+                                        f"({stats['callbacks']} callbacks); stopped")
     # The callback faded every note to silence before the client was closed.
     from ..engine.adapters.jack_rt import C_STOP_STAGE
     stats["stopped_cleanly"] = bool(stream.state.ctr[C_STOP_STAGE] >= 2
@@ -241,60 +280,51 @@ class MidiForwarder:
             pass
 
 
+def _wait_alive(alive, stop: threading.Event, duration) -> float:
+    """Like :func:`_wait`, and ends early when ``alive()`` turns False (the audio
+    device went away)."""
+    t0 = time.monotonic()
+    while not stop.is_set() and alive():
+        if duration is not None and time.monotonic() - t0 >= duration:
+            break
+        stop.wait(0.05)
+    return time.monotonic() - t0
+
+
 def _play_portaudio(args, devices, engine, stop) -> dict:
-    import numpy as np
-    import sounddevice as sd             # loads: preflight checked it
+    from ..engine.adapters.portaudio_rt import PortAudioStream
 
-    device = devices.audio.device
-    outputs = devices.audio.outputs
-    engine.activate(args.sample_rate, args.block_size, 2)
-    from ..engine.runtime.events import EventBuffer
-
-    pending = EventBuffer(4096)
-    lock = threading.Lock()
-    counters = {"callbacks": 0, "xruns": 0, "block_us": []}
-    times = np.zeros(1 << 16)
-
-    def callback(outdata, frames, time_info, status):
-        # A Python callback: it needs the GIL (see the module docstring).
-        t0 = time.perf_counter_ns()
-        if status.output_underflow:
-            counters["xruns"] += 1
-        with lock:
-            engine.process(outdata, pending)
-            pending.clear()
-        times[counters["callbacks"] % times.size] = (time.perf_counter_ns() - t0) / 1e3
-        counters["callbacks"] += 1
-
-    def post(events):
-        with lock:
-            for row in events.rows():
-                if pending.count < pending.data.shape[0]:
-                    pending.data[pending.count] = row
-                    pending.count += 1
-
+    dev = devices.audio.device
+    stream = PortAudioStream(engine, device=dev.index, sample_rate_hz=devices.audio.sample_rate,
+                             block_size=args.block_size, client_name=args.client_name)
     forwarder = None
-    if devices.midi is not None:
-        forwarder = MidiForwarder(devices.midi, args.midi_in, args.virtual_midi,
-                                  engine.instrument, post)
+    lost = False
     try:
-        with sd.OutputStream(samplerate=args.sample_rate, blocksize=args.block_size,
-                             channels=2, dtype="float32", device=device, callback=callback):
-            if forwarder:
-                forwarder.start()
-            seconds = _wait(stop, args.duration)
-    except sd.PortAudioError as exc:
-        raise DeviceError(f"cannot open audio output: {exc}; available: "
-                          f"{', '.join(outputs)}") from None
+        if devices.midi is not None:         # opened before the audio starts
+            forwarder = MidiForwarder(devices.midi, args.midi_in, args.virtual_midi,
+                                      engine.instrument, stream.post_events)
+        stream.start()
+        if forwarder:
+            forwarder.start()
+        print(f"playing {engine.instrument.name} on PortAudio: output {dev.index} "
+              f"{dev.name!r} ({dev.host_api_name}, {stream.sample_rate:g} Hz, "
+              f"{stream.block_size} frames, output latency "
+              f"{1e3 * stream.output_latency_s:.1f} ms); Ctrl-C stops", flush=True)
+        seconds = _wait_alive(stream.alive, stop, args.duration)
+        lost = not stop.is_set() and not stream.alive()
     finally:
         if forwarder:
             forwarder.stop()
-    n = min(counters["callbacks"], times.size)
-    us = times[:n]
-    return {"seconds": seconds, "callbacks": counters["callbacks"], "xruns": counters["xruns"],
-            "midi_events": forwarder.count if forwarder else 0,
-            "block_us_p50": float(np.percentile(us, 50)) if n else float("nan"),
-            "block_us_p99": float(np.percentile(us, 99)) if n else float("nan"),
-            "block_us_max": float(us.max()) if n else float("nan"),
-            "buffer_size": args.block_size, "sample_rate": args.sample_rate,
-            "driver": "portaudio"}
+        stream.stop()
+    stats = stream.stats()
+    stats["seconds"] = seconds
+    from ..engine.adapters.jack_rt import C_STOP_STAGE
+    stats["stopped_cleanly"] = bool(stream.state.ctr[C_STOP_STAGE] >= 2)
+    if lost:
+        stats["device_lost"] = True
+        stats["device_lost_message"] = (
+            f"audio output {dev.index} {dev.name!r} ({dev.host_api_name}) went away after "
+            f"{seconds:.1f} s ({stats['callbacks']} callbacks); stopped")
+    if forwarder:
+        stats["midi_events"] += forwarder.count
+    return stats

@@ -78,7 +78,7 @@ def test_ctrl_c_stops_cleanly_with_notes_sounding(jack, tmp_path):
 
 def test_no_jack_server_is_a_one_line_error(tmp_path):
     env = {**os.environ, "PYTHONPATH": ROOT, "JACK_DEFAULT_SERVER": "no-such-server-here"}
-    proc = subprocess.run([UNDERTONE, "play", "--duration", "1"],
+    proc = subprocess.run([UNDERTONE, "play", "--driver", "jack", "--duration", "1"],
                           cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
@@ -146,7 +146,7 @@ def no_rtmidi_env(tmp_path) -> dict:
 
 def test_no_jack_server_cold_cache_fails_at_once_with_one_line(tmp_path):
     env = cold_env(tmp_path, JACK_DEFAULT_SERVER=f"undertone-no-such-server-{os.getpid()}")
-    line = play_fails_fast(env)
+    line = play_fails_fast(env, "--driver", "jack")
     assert "no JACK server running" in line and "jackd" in line
 
 

@@ -43,6 +43,7 @@ from numba.extending import intrinsic
 from ..errors import DeviceError
 
 LIBJACK_NAMES = ("libjack.so.0", "libjack.so")
+NO_LIBJACK_MESSAGE = "libjack.so.0 not found"
 NO_SERVER_MESSAGE = "no JACK server running; start one with: jackd -d dummy -r 48000 -p 128"
 
 # --- JACK constants (jack/types.h) --------------------------------------------------------
@@ -193,7 +194,7 @@ def load_libjack() -> LibJack:
             return LibJack(ctypes.CDLL(name))
         except OSError:
             continue
-    raise DeviceError("libjack.so.0 not found; install the JACK client library "
+    raise DeviceError(f"{NO_LIBJACK_MESSAGE}; install the JACK client library "
                       "(Debian: apt-get install jackd2)")
 
 

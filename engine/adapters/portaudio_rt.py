@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import ctypes
 import logging
+import threading
 import time
 
 import numpy as np
@@ -67,6 +68,7 @@ log = logging.getLogger(__name__)
 STOP_TIMEOUT_S = 1.0
 STOP_PERIODS = 3         # periods to let the faded period reach the device
 STALL_S = 1.0            # no callback for this long while started: the device is gone
+CLOSE_TIMEOUT_S = 0.5    # Pa_AbortStream + Pa_CloseStream, at most (see _close_stream)
 CHANNELS = 2
 
 _ULONG = types.uint64 if ctypes.sizeof(ctypes.c_ulong) == 8 else types.uint32
@@ -175,6 +177,18 @@ def _clock_address() -> tuple[int, int]:
         return 0, 0
 
 
+def bind_portaudio(state: J.CallbackState, channels: int, sample_rate_hz: float) -> None:
+    """[main-thread, inactive] Fill the PortAudio slots of the callback's table: the
+    interleaved output's channel count, the clock, the stream's rate."""
+    if not (1 <= channels <= J.MAX_OUTPUTS):
+        raise ParameterError(f"channels {channels} is out of range; allowed 1 .. "
+                             f"{J.MAX_OUTPUTS}")
+    t = state.table
+    t[J.T_N_OUT] = channels
+    t[J.T_FN_CLOCK], t[J.T_CLOCK_ID] = _clock_address()
+    t[J.T_RATE_HZ] = int(round(sample_rate_hz))
+
+
 class PortAudioStream:
     """The engine as a PortAudio output stream, its callback compiled.
 
@@ -196,6 +210,7 @@ class PortAudioStream:
         self._stream = None
         self._started = False
         self._closed = False
+        self._leaked = []            # streams PortAudio would not close (device lost)
         if not isinstance(block_size, int) or not (1 <= block_size <= 8192):
             raise ParameterError(f"block_size {block_size!r} is out of range; allowed "
                                  f"1 .. 8192 frames")
@@ -215,10 +230,7 @@ class PortAudioStream:
         else:
             engine.activate(self.sample_rate, block_size, channels=2)
         self.state = J.CallbackState(engine, mappings=mappings)
-        t = self.state.table
-        t[J.T_N_OUT] = self.channels
-        t[J.T_FN_CLOCK], t[J.T_CLOCK_ID] = _clock_address()
-        t[J.T_RATE_HZ] = int(round(self.sample_rate))
+        bind_portaudio(self.state, self.channels, self.sample_rate)
         self.output_latency_s = float("nan")
         self.jack_client_name = self._pa.jack_client_name()
 
@@ -314,12 +326,27 @@ class PortAudioStream:
                 self.engine.reset()
 
     def _close_stream(self) -> None:
-        if self._stream:
-            stream, self._stream = self._stream, None
-            self.state.ctr[J.C_STOP_REQ] = 1       # the finished callback: not a loss
-            with N.quiet_stderr():
-                self._pa.Pa_AbortStream(stream)
-                self._pa.Pa_CloseStream(stream)
+        """Abort and close the stream on a helper thread, waited for CLOSE_TIMEOUT_S: after
+        a device loss some host APIs never return from it (the JACK host API waits for
+        a process cycle that a dead server will not run). Then the stream is left
+        behind, so ``stop`` never hangs."""
+        if not self._stream:
+            return
+        stream, self._stream = self._stream, None
+        self.state.ctr[J.C_STOP_REQ] = 1       # the finished callback: not a loss
+        pa = self._pa
+
+        def close():
+            pa.Pa_AbortStream(stream)
+            pa.Pa_CloseStream(stream)
+
+        worker = threading.Thread(target=close, name="pa-close", daemon=True)
+        worker.start()
+        worker.join(CLOSE_TIMEOUT_S)
+        if worker.is_alive():
+            log.debug("PortAudio did not close the stream within %.1f s; left open",
+                        CLOSE_TIMEOUT_S)
+            self._leaked.append((stream, worker))
 
     close = stop
 

@@ -10,8 +10,9 @@ each failure is one :class:`DeviceError` with one line to say:
   an rtmidi port);
 * :func:`rtmidi_input` -- python-rtmidi imports, one of its MIDI APIs works, and
   the ``--midi-in`` port exists (``--virtual-midi`` needs only the API);
-* :func:`portaudio_output` -- PortAudio loads, and the output device exists and
-  takes 2 float32 channels at the sample rate.
+* :func:`portaudio_output` -- PortAudio loads (engine/adapters/_portaudio.py,
+  ctypes), and the output device exists (by name or index, of the host API if
+  one is named) and takes 2 float32 channels at the sample rate.
 
 libjack, ALSA and PortAudio print their own diagnostics on stderr while they
 look for a server or a device ("Cannot connect to server socket", "ALSA lib
@@ -32,7 +33,6 @@ from ..errors import DeviceError
 from . import _native as N
 
 INSTALL_RTMIDI = "pip install 'undertone-engine[realtime]'"
-INSTALL_PORTAUDIO = "install libportaudio2 and pip install 'undertone-engine[realtime]'"
 PROBE_CLIENT = b"undertone-probe"
 # rtmidi's APIs in the order they are tried: the platform's own first, JACK last
 # (on Linux without ALSA's sequencer, e.g. a container, JACK is what works).
@@ -170,63 +170,34 @@ def rtmidi_input(port: str | None, virtual: str | None, *,
 # --- PortAudio -----------------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True)
 class PortAudioOutput:
-    """The output device to open: ``device`` as sounddevice takes it (an index, or
-    None for the default), ``name`` its name, ``outputs`` every output's name."""
+    """The output to open: ``device`` (a _portaudio.Device: PortAudio's index, name and
+    host API), ``sample_rate`` (the rate asked for, or the device's default),
+    ``outputs`` every output's label, for messages."""
 
-    device: int | None
-    name: str
+    device: object
+    sample_rate: float
     outputs: tuple[str, ...]
 
 
-def portaudio_output(device: str | None, sample_rate_hz: float, *,
-                     channels: int = 2) -> PortAudioOutput:
-    """[main-thread] The PortAudio output ``device`` (a name, an index, or None for
-    the default) that plays ``channels`` float32 channels at ``sample_rate_hz``.
+def portaudio_output(device: str | None, sample_rate_hz: float | None, *,
+                     host_api: str | None = None, channels: int = 2,
+                     client_name: str = "undertone") -> PortAudioOutput:
+    """[main-thread] The PortAudio output ``device`` (a name, a unique part of one, an
+    index, or None for the default) of ``host_api`` (the same, or None for any)
+    that plays ``channels`` float32 channels at ``sample_rate_hz`` (None: the
+    device's default rate). PortAudio is initialised here, with ``client_name``
+    as the JACK host API's client name.
 
-    Raises DeviceError: PortAudio missing, no such output, or the settings refused.
+    Raises DeviceError: PortAudio missing, no such output or host API, or the
+    settings refused.
     """
-    try:
-        with N.quiet_stderr():           # Pa_Initialize: ALSA's and JACK's chatter
-            import sounddevice as sd
-    except (ImportError, OSError) as exc:
-        raise DeviceError(f"PortAudio is not available ({_one_line(exc)}); "
-                          f"{INSTALL_PORTAUDIO}") from None
-    with N.quiet_stderr():
-        devices = list(sd.query_devices())
-    outputs = [(i, d["name"]) for i, d in enumerate(devices) if d["max_output_channels"] > 0]
-    names = tuple(name for _, name in outputs)
-    if not outputs:
-        wanted = "" if device is None else f" for --audio-device {device!r}"
-        raise DeviceError(f"no audio output device{wanted}; PortAudio sees: "
-                          f"{_names(d['name'] for d in devices)}")
-    listing = _names(f"{i} {name}" for i, name in outputs)
-    if device is None:
-        index = None
-        try:
-            default = sd.default.device[1]
-            name = devices[default]["name"] if default is not None and default >= 0 \
-                else "the default output"
-        except Exception:
-            name = "the default output"
-    elif device.strip().isdigit():
-        index = int(device)
-        if index not in dict(outputs):
-            raise DeviceError(f"no audio output number {index}; available: {listing}")
-        name = dict(outputs)[index]
-    else:
-        matches = [i for i, n in outputs if n == device]
-        if not matches:
-            raise DeviceError(f"no audio output {device!r}; available: {listing}")
-        index, name = matches[0], device
-    try:
-        with N.quiet_stderr():
-            sd.check_output_settings(device=index, channels=channels, dtype="float32",
-                                     samplerate=sample_rate_hz)
-    except (sd.PortAudioError, ValueError) as exc:
-        raise DeviceError(f"audio output {name!r} refuses {channels} channels at "
-                          f"{sample_rate_hz:g} Hz ({_one_line(exc)}); available: "
-                          f"{listing}") from None
-    return PortAudioOutput(index, name, names)
+    from . import _portaudio as PA
+
+    pa = PA.load(client_name)
+    dev = PA.find_output(pa, device, host_api)
+    rate = dev.default_sample_rate_hz if sample_rate_hz is None else float(sample_rate_hz)
+    PA.check_output(pa, dev, min(channels, dev.max_output_channels), rate)
+    return PortAudioOutput(dev, rate, tuple(d.label() for d in PA.output_devices(pa)))
 
 
 def _one_line(exc: BaseException) -> str:
