@@ -143,6 +143,9 @@ def test_live_period_is_engine_process(nframes):
 
 
 def test_underflow_flags_and_skipped_periods_are_counted():
+    """The underflow flag is counted; two periods the host ran without us are two missed
+    periods, however the host's time estimates wobble (late calls, each followed by
+    an early one, are not misses; a call 0.9 periods late is, once)."""
     engine = Engine(_poly_instrument())
     engine.activate(48000.0, 128, channels=2)
     state = J.CallbackState(engine)
@@ -150,17 +153,19 @@ def test_underflow_flags_and_skipped_periods_are_counted():
     entry = PR.entry_points()["process"]
     out = np.zeros((128, 2), dtype=np.float32)
     period = 128 / 48000.0
-    jitter = (0.0, 0.3, -0.2, 0.1)                  # host time estimates wobble
-    t = [(i + jitter[i % 4]) * period for i in range(10)]
-    t += [(12 + 0.2) * period, 13 * period]         # 10 and 11: the host ran them without us
+    jitter = (0.0, 0.6, -0.4, 0.3, -0.5)            # host time estimates wobble
+    t = [(i + jitter[i % 5]) * period for i in range(20)]
+    t += [(22 + 0.2) * period, (23 + 0.6) * period, 24 * period]   # 20, 21: not run
     for i, dac in enumerate(t):
         _live_call(entry, state, out, dac, flags=PR.P.PA_OUTPUT_UNDERFLOW if i == 3 else 0)
     assert state.ctr[J.C_CALLBACKS] == len(t)
     assert state.ctr[J.C_XRUNS] == 1
     assert state.ctr[J.C_MISSED] == 2
-    assert state.ctr[J.C_MISS_EVENTS] == 1
-    assert state.misses[0, 1] == 2
-    assert state.ring[: len(t)].max() >= 0 and state.ctr[J.C_BLOCK_MAX_US] > 0
+    assert state.ctr[J.C_MISS_EVENTS] == 1 and state.misses[0, 1] == 2
+    for k in range(30):                              # 0.9 periods late, then on time again
+        _live_call(entry, state, out, (25 + k + (0.9 if k == 5 else 0.0)) * period)
+    assert state.ctr[J.C_MISSED] == 3 and state.ctr[J.C_MISS_EVENTS] == 2
+    assert state.ctr[J.C_BLOCK_MAX_US] > 0
 
 
 # --- live, against PortAudio's JACK host API -------------------------------------------------
@@ -364,10 +369,12 @@ def test_play_ctrl_c_fades_and_exits_within_a_second(pa, tmp_path):
     assert abs(data["callbacks"] - expected) <= 0.05 * expected + 10, data
 
 
-def test_play_device_gone_is_one_line_and_exit_2(pa, tmp_path):
-    """A JACK server of its own, killed under `play --driver portaudio`: one line on
-    stderr, exit status 2, within GONE_S -- never a hang."""
-    name = f"ut-pa-gone-{os.getpid()}"
+@pytest.mark.parametrize("driver", ["portaudio", "jack"])
+def test_play_device_gone_is_one_line_and_exit_2(pa, tmp_path, driver):
+    """A JACK server of its own, killed under `play --driver portaudio` (PortAudio's JACK
+    host API) or `--driver jack`: one line on stderr, exit status 2, within GONE_S --
+    never a hang."""
+    name = f"ut-pa-gone-{driver}-{os.getpid()}"
     env = {**jack_env(), "PYTHONPATH": ROOT, "JACK_DEFAULT_SERVER": name}
     log = open(tmp_path / "jackd.log", "wb")
     jackd = subprocess.Popen(["jackd", "-n", name, "-d", "dummy", "-r", str(SAMPLE_RATE),
@@ -381,8 +388,7 @@ def test_play_device_gone_is_one_line_and_exit_2(pa, tmp_path):
             assert time.monotonic() < deadline and jackd.poll() is None, "jackd did not start"
             time.sleep(0.2)
         stats = tmp_path / "stats.json"
-        play, _ = _play(["--driver", "portaudio", "--duration", "60", "--stats", str(stats)],
-                        env)
+        play, _ = _play(["--driver", driver, "--duration", "60", "--stats", str(stats)], env)
         time.sleep(1.0)
         stop_process(jackd)
         t0 = time.monotonic()

@@ -172,7 +172,7 @@ def test_callback_code_never_takes_the_gil():
     for name, entry in entries.items():
         assert "numba_gil_ensure" not in entry.llvm_ir, name
         assert N.python_api_calls(entry.llvm_ir) == [], name
-    for name in ("_xrun", "_shutdown"):
+    for name in ("_xrun", "_shutdown", "_silent"):
         f = njit(**dict(J.CALLBACK, cache=False))(getattr(J, name).py_func)
         f.compile(J.ARG_ONLY)
         assert N.python_api_calls(f.inspect_llvm(J.ARG_ONLY)) == [], name

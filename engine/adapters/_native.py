@@ -108,6 +108,8 @@ class LibJack:
         self._proto("jack_midi_event_get", c_int, [c_void_p, c_void_p, c_uint32])
         self._proto("jack_get_time", ctypes.c_uint64, [])
         self._proto("jack_last_frame_time", c_uint32, [c_void_p])
+        self._proto("jack_set_error_function", None, [c_void_p])
+        self._proto("jack_set_info_function", None, [c_void_p])
         self._proto("jack_port_get_latency_range", None,
                     [c_void_p, c_int, ctypes.POINTER(c_uint32 * 2)])
 

@@ -474,6 +474,13 @@ def _shutdown(arg):
     ctr[C_SHUTDOWN] = 1
 
 
+@njit(**CALLBACK)
+def _silent(msg):
+    """[any-thread] libjack's error and info function once the client runs: say nothing.
+    What can go wrong then (the server going away) is ours to report, in one line."""
+    return
+
+
 @njit(**KERNEL)
 def _post(ctr, post, rows, n):
     """[main-thread] Publish ``rows[:n]`` to the callback; return how many fitted."""
@@ -617,13 +624,16 @@ _ENTRIES: dict = {}
 def entry_points() -> dict:
     """[main-thread] The C entries of the callbacks, compiled (or loaded) once per process.
 
-    Keys: "process" int(uint32_t, void*), "xrun" int(void*), "shutdown" void(void*).
+    Keys: "process" int(uint32_t, void*), "xrun" int(void*), "shutdown" void(void*),
+    "silent" void(const char*) (libjack's error and info function while running).
     """
     if not _ENTRIES:
         _ENTRIES["process"] = N.CEntryPoint(_process, PROCESS_ARGS, "undertone_jack_process")
         _ENTRIES["xrun"] = N.CEntryPoint(_xrun, ARG_ONLY, "undertone_jack_xrun")
         _ENTRIES["shutdown"] = N.CEntryPoint(_shutdown, ARG_ONLY, "undertone_jack_shutdown",
                                              void_return=True)
+        _ENTRIES["silent"] = N.CEntryPoint(_silent, ARG_ONLY, "undertone_jack_silent",
+                                           void_return=True)
         # the main-thread side of the post ring, compiled before the audio starts
         _post.compile((types.int64[::1], types.float64[:, ::1], types.float64[:, ::1],
                        types.int64))
@@ -757,6 +767,10 @@ class JackStream:
         if j.jack_activate(c):
             raise DeviceError(f"cannot activate JACK client {self.client_name}")
         self._started = True
+        # From here on libjack's own stderr lines (e.g. six of them when the server
+        # dies) would only repeat what play reports in one line.
+        j.jack_set_error_function(entries["silent"].address)
+        j.jack_set_info_function(entries["silent"].address)
         if self.connect_to_system:
             self._connect_system()
 

@@ -24,9 +24,10 @@ tests/test_portaudio_rt.py checks the IR.
 
 Per callback:
 
-1. count PortAudio's output-underflow flag (``xruns``) and irregular steps of
-   ``timeInfo->outputBufferDacTime`` (``missed_periods``: the host ran a period
-   without us);
+1. count PortAudio's output-underflow flag (``xruns``) and how many periods the
+   buffer's ``timeInfo->outputBufferDacTime`` is ahead of the callbacks counted
+   (``missed_periods``: the host ran periods without us; an estimate, as hosts
+   compute that time from a clock read at call time);
 2. apply events posted by the main thread (``post_events``) at offset 0;
 3. run the engine and fill every frame of every channel;
 4. record its own duration (``clock_gettime(CLOCK_MONOTONIC)`` through its raw
@@ -68,6 +69,7 @@ log = logging.getLogger(__name__)
 STOP_TIMEOUT_S = 1.0
 STOP_PERIODS = 3         # periods to let the faded period reach the device
 STALL_S = 1.0            # no callback for this long while started: the device is gone
+MISS_THRESHOLD = 0.75     # a call this many periods late counts as a missed period
 CLOSE_TIMEOUT_S = 0.5    # Pa_AbortStream + Pa_CloseStream, at most (see _close_stream)
 CHANNELS = 2
 
@@ -109,18 +111,23 @@ def _pa_process(inp, outp, frames, time_info, flags, arg):
         t0 = _clock_us(tab)
         if np.int64(flags) & P.PA_OUTPUT_UNDERFLOW:
             ctr[J.C_XRUNS] += 1
-        # Missed periods: the DAC time of the buffer moves on by one period per call.
-        # PortAudio's times are host estimates (jittery within a period), so the step
-        # is rounded to whole periods.
+        # Missed periods: the DAC time of buffer k is the first one's plus k periods
+        # (the block size is fixed), unless the host ran periods without us. Hosts
+        # compute these times from a clock read at call time, so a late call looks
+        # like a jump and the next one like a step back: count how far behind the
+        # stream is at most (a running maximum, so a late call is not counted twice),
+        # from MISS_THRESHOLD periods late on.
         ti = carray(time_info, (3,), np.float64)
         frame = np.int64(ti[TI_OUTPUT_DAC] * tab[J.T_RATE_HZ] + 0.5)
         if ctr[J.C_CALLBACKS] == 0:
             ctr[J.C_FIRST_FRAME] = frame
         elif n > 0:
-            periods = (frame - ctr[J.C_LAST_FRAME] + n // 2) // n
-            if periods > 1:
-                lost = periods - 1
-                ctr[J.C_MISSED] += lost
+            periods = np.int64(np.floor((frame - ctr[J.C_FIRST_FRAME]) / n
+                                        + (1.0 - MISS_THRESHOLD)))
+            behind = periods - ctr[J.C_CALLBACKS]
+            if behind > ctr[J.C_MISSED]:
+                lost = behind - ctr[J.C_MISSED]
+                ctr[J.C_MISSED] = behind
                 misses = J._i64_2(tab, J.S_MISSES)
                 row = ctr[J.C_MISS_EVENTS] % misses.shape[0]
                 misses[row, 0] = frame
