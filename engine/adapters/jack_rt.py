@@ -34,6 +34,10 @@ Per period the callback
 4. records its own duration (``jack_get_time``, microseconds) into a ring, and
    counts callbacks, missed periods, MIDI events and dropped events.
 
+Steps 1 and 3 are ``_begin_period`` and ``_render_period``, which the PortAudio
+callback (engine/adapters/portaudio_rt.py) runs too, on the same
+:class:`CallbackState`; it writes PortAudio's interleaved buffer instead of ports.
+
 Lifecycle (CLAP-style): ``JackStream(engine)`` [main-thread] opens the client and
 registers the ports; ``start()`` [main-thread] compiles or loads and warms every
 kernel, then activates; ``stop()`` [main-thread] fades out through an all-notes-off
