@@ -3,8 +3,10 @@
 Both drivers run a compiled audio callback that never takes the GIL, so a busy
 Python thread in the same process cannot make it drop out (shared/REALTIME.md).
 With ``--driver jack`` JACK calls it directly (engine/adapters/jack_rt.py); MIDI
-arrives through the client's own JACK MIDI port, sample-accurately, or from an
-ALSA/rtmidi port that a helper thread forwards. With ``--driver portaudio``
+arrives through the client's own JACK MIDI port, sample-accurately, or (both
+drivers) from an ALSA/CoreMIDI/rtmidi port: a helper thread puts each message
+with its arrival time into a lock-free ring that the callback reads, placing it
+one period after its arrival at its frame (engine/adapters/midi_ring.py). With ``--driver portaudio``
 PortAudio calls it as its stream callback (engine/adapters/portaudio_rt.py) on
 any host API (CoreAudio, WASAPI, ALSA, JACK...); ``--audio-device`` and
 ``--host-api`` pick the output by name or by the index ``undertone devices``
@@ -36,7 +38,6 @@ from ..engine.errors import DeviceError, ParameterError
 
 log = logging.getLogger("undertone.play")
 
-STALE_MIDI_MAX = 100_000     # messages dropped at most when the forwarder starts
 
 
 def register(sub) -> None:
@@ -164,14 +165,15 @@ def preflight(args, *, jack=None) -> Devices:
 
 def _play_jack(args, devices, engine, stop) -> dict:
     from ..engine.adapters.jack_rt import JackStream
+    from ..engine.adapters.midi_ring import RtMidiRingInput
 
     stream = JackStream(engine, client_name=args.client_name, midi_port=True,
                         connect_to_system=True)
     forwarder = None
     try:
         if devices.midi is not None:         # opened before the audio starts
-            forwarder = MidiForwarder(devices.midi, args.midi_in, args.virtual_midi,
-                                      engine.instrument, stream.post_events)
+            forwarder = RtMidiRingInput(devices.midi, args.midi_in, args.virtual_midi,
+                                        stream.state)
         stream.start()
         source = devices.jack.midi_source
         if source is not None and stream.connect(source, stream.midi_port_name):
@@ -198,8 +200,6 @@ def _play_jack(args, devices, engine, stop) -> dict:
     from ..engine.adapters.jack_rt import C_STOP_STAGE
     stats["stopped_cleanly"] = bool(stream.state.ctr[C_STOP_STAGE] >= 2
                                     or stats.get("server_shutdown"))
-    if forwarder:
-        stats["midi_events"] += forwarder.count
     return stats
 
 
@@ -210,74 +210,6 @@ def mido_backend():
 
     found = rtmidi_backend(install_hint=False)   # ``undertone devices`` adds its own
     return found.backend, found.api
-
-
-class MidiForwarder:
-    """Reads an rtmidi (ALSA/JACK) input on its own thread and posts engine events.
-
-    Events apply at the start of the next audio period: latency is one period
-    plus however long this thread waited for the GIL.
-    """
-
-    def __init__(self, rtmidi, port, virtual, instrument, post):
-        """[main-thread, before the audio starts] Open the input on ``rtmidi``
-        (a preflight.RtMidi: the API that preflight found working)."""
-        from ..engine.adapters._native import quiet_stderr
-        from ..engine.midi.render import translator_for
-        from ..engine.runtime.events import EventBuffer
-
-        name = virtual or port
-        try:
-            with quiet_stderr():       # nothing plays yet: C libraries' chatter goes
-                if virtual:
-                    self.port = rtmidi.backend.open_input(virtual, virtual=True)
-                else:
-                    self.port = rtmidi.backend.open_input(port)
-        except Exception as exc:       # rtmidi raises SystemError, RuntimeError, OSError...
-            text = " ".join(str(exc).split()) or type(exc).__name__
-            raise DeviceError(f"cannot open MIDI input {name!r} ({rtmidi.api}): {text}") from None
-        self.translator = translator_for(instrument)
-        self.events = EventBuffer(256)
-        self.post = post
-        self.count = 0
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="midi-in", daemon=True)
-
-    def start(self):
-        """[main-thread, audio running] Forward from now on: what arrived while the
-        audio was starting is dropped (it would all sound at once)."""
-        for _ in range(STALE_MIDI_MAX):
-            if self.port.poll() is None:
-                break
-        self._thread.start()
-
-    def _run(self):
-        warned = False
-        while not self._stop.is_set():
-            try:
-                msg = self.port.poll()
-            except Exception as exc:      # the port went away: keep the audio running
-                if not warned:
-                    log.warning("MIDI input lost (%s); audio continues", exc)
-                    warned = True
-                self._stop.wait(0.5)
-                continue
-            if msg is None:
-                self._stop.wait(0.0005)
-                continue
-            self.events.clear()
-            self.translator.translate(msg, 0, self.events)
-            self.post(self.events)
-            self.count += 1
-
-    def stop(self):
-        self._stop.set()
-        if self._thread.ident is not None:
-            self._thread.join(timeout=1.0)
-        try:
-            self.port.close()
-        except Exception:
-            pass
 
 
 def _wait_alive(alive, stop: threading.Event, duration) -> float:
@@ -292,6 +224,7 @@ def _wait_alive(alive, stop: threading.Event, duration) -> float:
 
 
 def _play_portaudio(args, devices, engine, stop) -> dict:
+    from ..engine.adapters.midi_ring import RtMidiRingInput
     from ..engine.adapters.portaudio_rt import PortAudioStream
 
     dev = devices.audio.device
@@ -301,8 +234,8 @@ def _play_portaudio(args, devices, engine, stop) -> dict:
     lost = False
     try:
         if devices.midi is not None:         # opened before the audio starts
-            forwarder = MidiForwarder(devices.midi, args.midi_in, args.virtual_midi,
-                                      engine.instrument, stream.post_events)
+            forwarder = RtMidiRingInput(devices.midi, args.midi_in, args.virtual_midi,
+                                        stream.state)
         stream.start()
         if forwarder:
             forwarder.start()
@@ -325,6 +258,4 @@ def _play_portaudio(args, devices, engine, stop) -> dict:
         stats["device_lost_message"] = (
             f"audio output {dev.index} {dev.name!r} ({dev.host_api_name}) went away after "
             f"{seconds:.1f} s ({stats['callbacks']} callbacks); stopped")
-    if forwarder:
-        stats["midi_events"] += forwarder.count
     return stats

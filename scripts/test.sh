@@ -45,7 +45,7 @@ if [ "$#" -gt 0 ]; then
 fi
 # The real-time tests first, in a fresh process on a quiet machine (they measure
 # xruns against JACK's C example client); then everything else.
-rt_tests="tests/test_realtime_jack.py tests/test_portaudio_rt.py tests/test_play_cli.py tests/test_lv2.py tests/test_plugins.py"
+rt_tests="tests/test_realtime_jack.py tests/test_portaudio_rt.py tests/test_midi_ring.py tests/test_play_cli.py tests/test_lv2.py tests/test_plugins.py"
 rt_status=0
 .venv/bin/python -m pytest -q $rt_tests || rt_status=$?
 rest_status=0

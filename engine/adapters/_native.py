@@ -159,6 +159,18 @@ def quiet_stderr():
         os.close(devnull)
 
 
+def clock_address() -> tuple[int, int]:
+    """(clock_gettime's address, CLOCK_MONOTONIC) from the C library, for a kernel to
+    read the clock that ``time.monotonic_ns()`` reads; (0, 0) where there is none."""
+    import time
+
+    try:
+        fn = ctypes.CDLL(None).clock_gettime
+        return ctypes.cast(fn, ctypes.c_void_p).value or 0, int(time.CLOCK_MONOTONIC)
+    except (OSError, AttributeError):
+        return 0, 0
+
+
 MCL_CURRENT = 1
 MCL_FUTURE = 2
 

@@ -75,6 +75,13 @@ MISS_LOG = 256                   # latest irregular frame-time steps kept (frame
 OFFLINE_MIDI = 256               # MIDI messages queued for an offline (warm/test) period
 OFFLINE_MIDI_BYTES = 8
 OFFLINE_BLOCKS = 4               # an offline period may be this many max_blocks long
+MIDI_RING = 1 << 14      # rtmidi messages in flight (a burst of 10 000 in one period fits)
+MIDI_RING_BYTES = 4      # channel messages are at most 3 bytes
+MR_TIME = 0              # mring_t columns: arrival (CLOCK_MONOTONIC ns), byte count
+MR_SIZE = 1
+MR_FIELDS = 2
+MR_ROWS_PER_MSG = 2      # event rows a message may need, for the period's budget
+MR_DRIFT_NS = 2000       # the period clock follows late callbacks by this much per period
 STOP_TIMEOUT_S = 1.0
 STOP_PERIODS = 3                 # periods to wait for the fade before deactivating
 
@@ -96,7 +103,15 @@ C_POST_HEAD = 13         # main: rows of the post ring published
 C_OFFLINE = 14           # main: 1 = an offline period (no JACK calls: warm-up, tests)
 C_OFFLINE_MIDI = 15      # main: MIDI messages queued for the offline period
 C_MISS_EVENTS = 16       # audio: irregular frame-time steps seen (rows written to ``misses``)
-N_COUNTERS = 17
+# The MIDI ring (rtmidi input -> the callback; single producer, single consumer):
+C_MR_HEAD = 17           # MIDI thread: messages published
+C_MR_TAIL = 18           # audio: messages consumed (translated, dropped)
+C_MR_DROPPED = 19        # audio: note-less messages dropped (more due than a period holds)
+C_MR_FULL = 20           # MIDI thread: note-less messages dropped, the ring being full
+C_MR_START_NS = 21       # audio: the current period's start on CLOCK_MONOTONIC (smoothed)
+C_MR_DEFERRED = 22       # audio: periods that left note messages for the next one
+C_MR_MESSAGES = 23       # audio: ring messages translated
+N_COUNTERS = 24
 
 # --- the table handed to the callback as its void* --------------------------------------------
 T_FN_PORT_GET_BUFFER = 0
@@ -110,8 +125,8 @@ T_N_OUT = 7
 T_MAX_BLOCK = 8
 T_BLOCK_RING = 9
 T_POST_RING = 10
-# Slots 11..15 belong to the PortAudio callback (engine/adapters/portaudio_rt.py), which
-# shares this table and the period pieces below: its clock and the stream's rate.
+# Slots 11..15: the clock (block times of the PortAudio callback, the MIDI ring's period
+# clock for both) and the stream's rate.
 T_FN_CLOCK = 11          # clock_gettime's address (0: durations not measured)
 T_CLOCK_ID = 12          # CLOCK_MONOTONIC
 T_RATE_HZ = 13           # the stream's sample rate, frames per second
@@ -127,6 +142,7 @@ ARRAYS = (
     ("out", np.float32, 2), ("events", np.float64, 2), ("chunk", np.float64, 2),
     ("post", np.float64, 2), ("midi_ev", np.int64, 1),
     ("omidi_len", np.int64, 2), ("omidi", np.uint8, 2), ("oout", np.float32, 2),
+    ("mring_t", np.int64, 2), ("mring_b", np.uint8, 2),
     ("tstate", np.int64, 1), ("tfloat", np.float64, 1), ("maps", np.float64, 2),
     ("order", np.int64, 1), ("phys", np.float64, 2), ("coef", np.float64, 3),
     ("lanes", np.float64, 2), ("lane_i", np.int64, 2), ("lane_f", np.float64, 2),
@@ -156,6 +172,8 @@ S_MIDI_EV = _SLOT["midi_ev"]
 S_OMIDI_LEN = _SLOT["omidi_len"]
 S_OMIDI = _SLOT["omidi"]
 S_OOUT = _SLOT["oout"]
+S_MRING_T = _SLOT["mring_t"]
+S_MRING_B = _SLOT["mring_b"]
 S_TSTATE = _SLOT["tstate"]
 S_TFLOAT = _SLOT["tfloat"]
 S_MAPS = _SLOT["maps"]
@@ -270,6 +288,140 @@ def _run_engine(tab, frames, out, events, n_events):
         _f64_2(tab, S_CHPARAM), _f64_1(tab, S_GPARAM), _i64_1(tab, S_ENG), _f64_1(tab, S_EFL),
         _f64_1(tab, S_PMIN), _f64_1(tab, S_PMAX), _f64_1(tab, S_MIX_BODY),
         _f64_1(tab, S_MIX_BRIDGE), _f64_2(tab, S_PROBE_V), _u8_2(tab, S_PROBE_STICK))
+
+
+@helper
+def _clock_ns(tab):
+    """[audio-thread] CLOCK_MONOTONIC in nanoseconds, through clock_gettime's raw
+    address in the table (0 without one)."""
+    if tab[T_FN_CLOCK] == 0:
+        return np.int64(0)
+    ts = tab.ctypes.data + 8 * T_TIMESPEC
+    N.call_i32_i32_ptr(tab[T_FN_CLOCK], tab[T_CLOCK_ID], ts)
+    return tab[T_TIMESPEC] * 1_000_000_000 + tab[T_TIMESPEC + 1]
+
+
+@helper
+def _keeps_notes(msg, size):
+    """A message the ring never drops: note on/off, and the controllers that end notes
+    (sustain 64, sostenuto 66, channel mode 120..127)."""
+    if size < 1:
+        return False
+    kind = np.int64(msg[0]) & 0xF0
+    if kind == MK.STATUS_NOTE_ON or kind == MK.STATUS_NOTE_OFF:
+        return True
+    if kind == MK.STATUS_CONTROL_CHANGE and size >= 2:
+        cc = np.int64(msg[1])
+        return cc == 64 or cc == 66 or cc >= 120
+    return False
+
+
+@helper
+def _ring_period(tab, ctr, events, n_ev, n, now_ns):
+    """[audio-thread] The rtmidi messages due in this period, at their frames.
+
+    The period's start is CLOCK_MONOTONIC at the callback, smoothed: a callback can
+    only be late, so the start follows an earlier one at once and a later one by
+    MR_DRIFT_NS per period (clock drift), and resynchronises after a gap. A message
+    that arrived at ``a`` sounds one period later, at frame
+    ``(a + period - start) * rate`` of the period beginning at ``start`` (a constant
+    latency of one period, as a hardware synth schedules incoming MIDI); older ones
+    at frame 0; later ones wait for the next period.
+
+    More messages due than the period's event rows can hold: the oldest note-less
+    ones are dropped first (counted in C_MR_DROPPED); note messages are never
+    dropped -- what does not fit waits for the next period (C_MR_DEFERRED)."""
+    rate = tab[T_RATE_HZ]
+    if rate <= 0 or n <= 0:
+        return n_ev
+    period_ns = n * 1_000_000_000 // rate
+    last = ctr[C_MR_START_NS]
+    start = now_ns
+    if last != 0:
+        d = now_ns - (last + period_ns)
+        if 0 <= d <= period_ns:
+            start = last + period_ns + min(d, MR_DRIFT_NS)
+    ctr[C_MR_START_NS] = start
+    head = ctr[C_MR_HEAD]
+    N.fence_acquire()                # the messages were written before head was published
+    tail = ctr[C_MR_TAIL]
+    if head == tail:
+        return n_ev
+    mt = _i64_2(tab, S_MRING_T)
+    mb = _u8_2(tab, S_MRING_B)
+    cap = mt.shape[0]
+    end = tail
+    notes = 0
+    while end < head and mt[end % cap, MR_TIME] < start:
+        row = end % cap
+        if _keeps_notes(mb[row], mt[row, MR_SIZE]):
+            notes += 1
+        end += 1
+    due = end - tail
+    room = (events.shape[0] - n_ev) // MR_ROWS_PER_MSG
+    drop = 0
+    if due > room:
+        drop = (due - notes) - max(room - notes, 0)
+    tstate = _i64_1(tab, S_TSTATE)
+    tfloat = _f64_1(tab, S_TFLOAT)
+    maps = _f64_2(tab, S_MAPS)
+    kept = 0
+    i = tail
+    while i < end:
+        row = i % cap
+        size = mt[row, MR_SIZE]
+        if not _keeps_notes(mb[row], size):
+            if drop > 0:
+                drop -= 1
+                ctr[C_MR_DROPPED] += 1
+                i += 1
+                continue
+        if kept >= room:
+            ctr[C_MR_DEFERRED] += 1
+            break
+        a = mt[row, MR_TIME]
+        off = (a + period_ns - start) * rate // 1_000_000_000
+        off = min(max(off, 0), n - 1)
+        n_ev = MK.translate_bytes(mb[row], size, off, tstate, tfloat, maps, events, n_ev)
+        ctr[C_MR_MESSAGES] += 1
+        kept += 1
+        i += 1
+    N.fence_release()                # done reading before the producer may reuse the rows
+    ctr[C_MR_TAIL] = i
+    return n_ev
+
+
+@helper
+def _sort_rows(events, lo, n_ev):
+    """Stable insertion sort of events[lo:n_ev] by offset (rows from two MIDI sources)."""
+    for i in range(lo + 1, n_ev):
+        j = i
+        while j > lo and events[j - 1, E.EV_OFFSET] > events[j, E.EV_OFFSET]:
+            for f in range(E.EV_FIELDS):
+                tmp = events[j - 1, f]
+                events[j - 1, f] = events[j, f]
+                events[j, f] = tmp
+            j -= 1
+
+
+@njit(**KERNEL)
+def _mring_push(ctr, mt, mb, t_ns, msg, size):
+    """[MIDI-thread] Publish one message that arrived at ``t_ns`` (CLOCK_MONOTONIC);
+    1 if it went in, 0 if the ring is full (lock-free, never blocks)."""
+    cap = mt.shape[0]
+    head = ctr[C_MR_HEAD]
+    N.fence_acquire()                # see the callback's latest tail
+    if head - ctr[C_MR_TAIL] >= cap:
+        return 0
+    row = head % cap
+    k = min(size, mb.shape[1])
+    mt[row, MR_TIME] = t_ns
+    mt[row, MR_SIZE] = k
+    for b in range(k):
+        mb[row, b] = msg[b]
+    N.fence_release()                # the message is visible before the new head
+    ctr[C_MR_HEAD] = head + 1
+    return 1
 
 
 @helper
@@ -425,7 +577,12 @@ def _process(nframes, arg):
 
     stage, n_ev = _begin_period(tab, ctr, events, offline)
 
-    # MIDI: every event of this period, at its own frame.
+    # MIDI from the rtmidi ring (arrival time + one period), then the port's (at its
+    # own frame); both in time order, merged if both had some.
+    ring_lo = n_ev
+    if not offline:
+        n_ev = _ring_period(tab, ctr, events, n_ev, n, _clock_ns(tab))
+    port_lo = n_ev
     if offline:
         n_ev = _offline_midi(tab, ctr, events, n_ev)
     elif tab[T_MIDI_PORT] != 0:
@@ -448,6 +605,8 @@ def _process(nframes, arg):
                 msg = carray(N.voidptr(data), (size,), np.uint8)
                 n_ev = MK.translate_bytes(msg, size, t, tstate, tfloat, maps, events, n_ev)
                 ctr[C_MIDI_EVENTS] += 1
+    if port_lo > ring_lo and n_ev > port_lo:
+        _sort_rows(events, ring_lo, n_ev)
 
     # Audio: the engine in chunks of at most max_block, into every port buffer.
     _render_period(tab, ctr, n, events, n_ev, stage, offline, 0)
@@ -539,6 +698,8 @@ class CallbackState:
         self.omidi = np.zeros((OFFLINE_MIDI, OFFLINE_MIDI_BYTES), dtype=np.uint8)
         self.oout = np.zeros((OFFLINE_BLOCKS * engine.max_block, engine.channels),
                              dtype=np.float32)
+        self.mring_t = np.zeros((MIDI_RING, MR_FIELDS), dtype=np.int64)
+        self.mring_b = np.zeros((MIDI_RING, MIDI_RING_BYTES), dtype=np.uint8)
         self.table = np.zeros(TABLE_SIZE, dtype=np.int64)
         self.table[T_MAX_BLOCK] = engine.max_block
         self.table[T_BLOCK_RING] = BLOCK_RING
@@ -572,6 +733,8 @@ class CallbackState:
         t[T_FN_MIDI_EVENT_GET] = jack.address("jack_midi_event_get")
         t[T_FN_GET_TIME] = jack.address("jack_get_time")
         t[T_FN_LAST_FRAME_TIME] = jack.address("jack_last_frame_time")
+        t[T_FN_CLOCK], t[T_CLOCK_ID] = N.clock_address()
+        t[T_RATE_HZ] = int(jack.jack_get_sample_rate(client)) if client else 0
         t[T_CLIENT] = client or 0
         t[T_MIDI_PORT] = midi_port or 0
         t[T_N_OUT] = len(out_ports)
@@ -615,9 +778,10 @@ class CallbackState:
 
     def reset_counters(self) -> None:
         """[main-thread, not running]"""
-        keep = self.ctr[C_POST_HEAD], self.ctr[C_POST_TAIL]
+        keep = [(c, self.ctr[c]) for c in (C_POST_HEAD, C_POST_TAIL, C_MR_HEAD, C_MR_TAIL)]
         self.ctr[:] = 0
-        self.ctr[C_POST_HEAD], self.ctr[C_POST_TAIL] = keep
+        for c, v in keep:
+            self.ctr[c] = v
         self.ring[:] = 0
         self.misses[:] = 0
 
@@ -641,6 +805,8 @@ def entry_points() -> dict:
         # the main-thread side of the post ring, compiled before the audio starts
         _post.compile((types.int64[::1], types.float64[:, ::1], types.float64[:, ::1],
                        types.int64))
+        _mring_push.compile((types.int64[::1], types.int64[:, ::1], types.uint8[:, ::1],
+                             types.int64, types.uint8[::1], types.int64))
     return _ENTRIES
 
 
@@ -878,7 +1044,10 @@ class JackStream:
             "callbacks": int(ctr[C_CALLBACKS]),
             "xruns": int(ctr[C_XRUNS]),
             "missed_periods": int(ctr[C_MISSED]),
-            "midi_events": int(ctr[C_MIDI_EVENTS]),
+            "midi_events": int(ctr[C_MIDI_EVENTS] + ctr[C_MR_MESSAGES]),
+            "midi_ring_messages": int(ctr[C_MR_MESSAGES]),
+            "midi_ring_dropped": int(ctr[C_MR_DROPPED] + ctr[C_MR_FULL]),
+            "midi_ring_deferred_periods": int(ctr[C_MR_DEFERRED]),
             "dropped_events": int(ctr[C_DROPPED]),
             "chunked_periods": int(ctr[C_CHUNKED]),
             "block_us_p50": float(p50),

@@ -88,16 +88,6 @@ NS_PER_US = 1000
 US_PER_S = 1_000_000
 
 
-@njit(**J.KERNEL)
-def _clock_us(tab):
-    """[audio-thread] CLOCK_MONOTONIC in microseconds (0 without a clock)."""
-    if tab[J.T_FN_CLOCK] == 0:
-        return 0
-    ts = tab.ctypes.data + 8 * J.T_TIMESPEC
-    N.call_i32_i32_ptr(tab[J.T_FN_CLOCK], tab[J.T_CLOCK_ID], ts)
-    return tab[J.T_TIMESPEC] * US_PER_S + tab[J.T_TIMESPEC + 1] // NS_PER_US
-
-
 @njit(**J.CALLBACK)
 def _pa_process(inp, outp, frames, time_info, flags, arg):
     """[audio-thread] PortAudio's stream callback: ``frames`` interleaved frames filled."""
@@ -107,8 +97,10 @@ def _pa_process(inp, outp, frames, time_info, flags, arg):
     t0 = 0
     n = np.int64(frames)
     events = J._f64_2(tab, J.S_EVENTS)
+    now_ns = np.int64(0)
     if not offline:
-        t0 = _clock_us(tab)
+        now_ns = J._clock_ns(tab)
+        t0 = now_ns // NS_PER_US
         if np.int64(flags) & P.PA_OUTPUT_UNDERFLOW:
             ctr[J.C_XRUNS] += 1
         # Missed periods: the DAC time of buffer k is the first one's plus k periods
@@ -138,10 +130,12 @@ def _pa_process(inp, outp, frames, time_info, flags, arg):
     stage, n_ev = J._begin_period(tab, ctr, events, offline)
     if offline:
         n_ev = J._offline_midi(tab, ctr, events, n_ev)
+    else:
+        n_ev = J._ring_period(tab, ctr, events, n_ev, n, now_ns)
     J._render_period(tab, ctr, n, events, n_ev, stage, offline, N.address_of(outp))
 
     if not offline:
-        dt = _clock_us(tab) - t0
+        dt = J._clock_ns(tab) // NS_PER_US - t0
         ring = J._i64_1(tab, J.S_RING)
         ring[ctr[J.C_CALLBACKS] % ring.shape[0]] = dt
         if dt > ctr[J.C_BLOCK_MAX_US]:
@@ -174,16 +168,6 @@ def entry_points() -> dict:
     return _ENTRIES
 
 
-def _clock_address() -> tuple[int, int]:
-    """(clock_gettime's address, CLOCK_MONOTONIC) from the C library; (0, 0) without."""
-    try:
-        libc = ctypes.CDLL(None)
-        fn = libc.clock_gettime
-        return ctypes.cast(fn, ctypes.c_void_p).value or 0, int(time.CLOCK_MONOTONIC)
-    except (OSError, AttributeError):
-        return 0, 0
-
-
 def bind_portaudio(state: J.CallbackState, channels: int, sample_rate_hz: float) -> None:
     """[main-thread, inactive] Fill the PortAudio slots of the callback's table: the
     interleaved output's channel count, the clock, the stream's rate."""
@@ -192,7 +176,7 @@ def bind_portaudio(state: J.CallbackState, channels: int, sample_rate_hz: float)
                              f"{J.MAX_OUTPUTS}")
     t = state.table
     t[J.T_N_OUT] = channels
-    t[J.T_FN_CLOCK], t[J.T_CLOCK_ID] = _clock_address()
+    t[J.T_FN_CLOCK], t[J.T_CLOCK_ID] = N.clock_address()
     t[J.T_RATE_HZ] = int(round(sample_rate_hz))
 
 
@@ -400,7 +384,10 @@ class PortAudioStream:
             "callbacks": int(ctr[J.C_CALLBACKS]),
             "xruns": int(ctr[J.C_XRUNS]),
             "missed_periods": int(ctr[J.C_MISSED]),
-            "midi_events": int(ctr[J.C_MIDI_EVENTS]),
+            "midi_events": int(ctr[J.C_MIDI_EVENTS] + ctr[J.C_MR_MESSAGES]),
+            "midi_ring_messages": int(ctr[J.C_MR_MESSAGES]),
+            "midi_ring_dropped": int(ctr[J.C_MR_DROPPED] + ctr[J.C_MR_FULL]),
+            "midi_ring_deferred_periods": int(ctr[J.C_MR_DEFERRED]),
             "dropped_events": int(ctr[J.C_DROPPED]),
             "chunked_periods": int(ctr[J.C_CHUNKED]),
             "block_us_p50": float(p50),

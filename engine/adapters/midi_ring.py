@@ -1,0 +1,154 @@
+"""MIDI from an rtmidi port into the audio callback's lock-free ring, with arrival times.
+
+The producer side of jack_rt's MIDI ring (``CallbackState.mring_t``/``mring_b``,
+counters ``C_MR_*``): one Python thread polls python-rtmidi's ``get_message()``
+(never ``set_callback``: that runs Python inside RtMidi's own JACK process thread,
+shared/REALTIME.md) and publishes each message with its arrival time on
+CLOCK_MONOTONIC through the compiled ``jack_rt._mring_push`` (a fenced
+single-producer/single-consumer ring). The audio callback (JACK or PortAudio)
+places each message one period after its arrival, at its frame
+(``jack_rt._ring_period``).
+
+Arrival times: RtMidi stamps every message with the time since the previous one
+(its own clock, read when the message came in); the thread turns those deltas
+into absolute times with an anchor on CLOCK_MONOTONIC, the earliest that every
+poll allows (a poll can only be later than the arrival), so how long the thread
+waited for the GIL does not move a message.
+
+Ring full: a note-less message is dropped and counted (``C_MR_FULL``); a note
+message (note on/off, sustain, sostenuto, channel mode) waits until there is room:
+no note-off is ever lost.
+
+[main-thread] open/start/stop; the polling loop is [MIDI-thread].
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+import numpy as np
+
+from ..errors import DeviceError
+from . import _native as N
+from . import jack_rt as J
+
+log = logging.getLogger(__name__)
+
+POLL_S = 0.0003          # idle poll interval
+STALE_MAX = 100_000      # messages dropped at most when the thread starts
+KEEP_STATUS = (0x80, 0x90)
+KEEP_CC = (64, 66)
+
+
+def keeps_notes(data) -> bool:
+    """The Python twin of jack_rt._keeps_notes: never dropped by the ring."""
+    if not data:
+        return False
+    kind = data[0] & 0xF0
+    if kind in KEEP_STATUS:
+        return True
+    return kind == 0xB0 and len(data) >= 2 and (data[1] in KEEP_CC or data[1] >= 120)
+
+
+class RingWriter:
+    """The producer of one CallbackState's MIDI ring. [MIDI-thread], one thread only."""
+
+    def __init__(self, state: J.CallbackState):
+        self.state = state
+        self._buf = np.zeros(J.MIDI_RING_BYTES, dtype=np.uint8)
+
+    def push(self, data, arrival_ns: int, *, stop: threading.Event | None = None) -> bool:
+        """Publish one message; a note-less one is dropped (False, counted) when the ring
+        is full, a note message waits for room (until ``stop`` is set)."""
+        data = bytes(data)[: J.MIDI_RING_BYTES]
+        self._buf[: len(data)] = np.frombuffer(data, dtype=np.uint8)
+        st = self.state
+        while True:
+            if J._mring_push(st.ctr, st.mring_t, st.mring_b, int(arrival_ns), self._buf,
+                             len(data)):
+                return True
+            if not keeps_notes(data):
+                st.ctr[J.C_MR_FULL] += 1
+                return False
+            if stop is not None and stop.is_set():
+                return False
+            time.sleep(0.0005)
+
+
+class RtMidiRingInput:
+    """An rtmidi input port feeding a callback's MIDI ring from its own thread.
+
+    ``rtmidi``: a preflight.RtMidi (the API that works); ``port`` an input name, or
+    ``virtual`` the name of a virtual input to open.
+    """
+
+    def __init__(self, rtmidi, port, virtual, state: J.CallbackState):
+        """[main-thread, before the audio starts] Open the input."""
+        import rtmidi as rt
+
+        name = virtual or port
+        api = getattr(rt, f"API_{rtmidi.api}", rt.API_UNSPECIFIED)
+        try:
+            with N.quiet_stderr():
+                self.midi_in = rt.MidiIn(api, name="undertone")
+                self.midi_in.ignore_types(sysex=True, timing=True, active_sense=True)
+                if virtual:
+                    self.midi_in.open_virtual_port(virtual)
+                else:
+                    names = self.midi_in.get_ports()
+                    if port not in names:
+                        raise DeviceError(f"no MIDI input {port!r} ({rtmidi.api}); inputs: "
+                                          f"{', '.join(names) or '(none)'}")
+                    self.midi_in.open_port(names.index(port))
+        except DeviceError:
+            raise
+        except Exception as exc:
+            text = " ".join(str(exc).split()) or type(exc).__name__
+            raise DeviceError(f"cannot open MIDI input {name!r} ({rtmidi.api}): {text}") from None
+        self.writer = RingWriter(state)
+        self.count = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="midi-ring", daemon=True)
+
+    def start(self) -> None:
+        """[main-thread, audio running] Forward from now on; what arrived while the
+        audio was starting is dropped (it would all sound at once)."""
+        for _ in range(STALE_MAX):
+            if self.midi_in.get_message() is None:
+                break
+        self._thread.start()
+
+    def _run(self) -> None:
+        anchor = None            # CLOCK_MONOTONIC ns of RtMidi's time 0
+        since = 0                # RtMidi's time of the latest message, ns
+        warned = False
+        while not self._stop.is_set():
+            try:
+                got = self.midi_in.get_message()
+            except Exception as exc:          # the port went away: keep the audio running
+                if not warned:
+                    log.warning("MIDI input lost (%s); audio continues", exc)
+                    warned = True
+                self._stop.wait(0.5)
+                continue
+            if got is None:
+                self._stop.wait(POLL_S)
+                continue
+            now = time.monotonic_ns()
+            data, delta_s = got
+            since += int(round(delta_s * 1e9))
+            if anchor is None or now - since < anchor:
+                anchor = now - since
+            self.writer.push(data, anchor + since, stop=self._stop)
+            self.count += 1
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.ident is not None:
+            self._thread.join(timeout=1.0)
+        try:
+            self.midi_in.close_port()
+        except Exception:
+            pass

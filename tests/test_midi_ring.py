@@ -1,0 +1,256 @@
+"""The rtmidi -> audio-callback MIDI ring (jack_rt._ring_period, engine/adapters/midi_ring.py).
+
+Offline: the callback is called through its C entry as PortAudio calls it (not an
+offline period: the ring is read only by live periods), with arrival times on
+CLOCK_MONOTONIC (what ``time.monotonic_ns()`` reads).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+import time
+
+import numpy as np
+
+from undertone.engine.adapters import jack_rt as J
+from undertone.engine.adapters import midi_ring as MR
+from undertone.engine.adapters import portaudio_rt as PR
+from undertone.engine.model import presets
+from undertone.engine.runtime import events as E
+from undertone.engine.runtime.engine import Engine
+
+RATE = 48000
+N_FRAMES = 128
+PERIOD_NS = N_FRAMES * 1_000_000_000 // RATE
+
+
+def _state():
+    inst = dataclasses.replace(presets.load_instrument("violin-g"), mode="poly", voices=8,
+                               bowing="player")
+    engine = Engine(inst)
+    engine.activate(float(RATE), N_FRAMES, channels=2)
+    state = J.CallbackState(engine)
+    PR.bind_portaudio(state, 2, float(RATE))
+    return engine, state
+
+
+def _call(state):
+    out = np.zeros((N_FRAMES, 2), dtype=np.float32)
+    ti = np.zeros(3)
+    PR.PA_CALLBACK(PR.entry_points()["process"].address)(
+        None, out.ctypes.data, N_FRAMES, ti.ctypes.data, 0, state.address)
+    return out
+
+
+def _rows(state, kind):
+    n = int(state.events.shape[0])
+    rows = state.events[:n]
+    return rows[rows[:, E.EV_KIND] == kind]
+
+
+def test_messages_land_one_period_after_arrival_at_their_frame():
+    engine, state = _state()
+    writer = MR.RingWriter(state)
+    _call(state)
+    state.events[:] = -1.0
+    t = time.monotonic_ns()
+    arrivals = [t - 1_500_000 + k * 100_000 for k in range(10)]   # 0.1 ms apart
+    keys = [55 + k for k in range(10)]
+    for a, key in zip(arrivals, keys):
+        assert writer.push(bytes((0x90, key, 100)), a)
+    late = t + 50 * PERIOD_NS                       # not due yet: waits in the ring
+    assert writer.push(bytes((0x90, 80, 100)), late)
+    state.ctr[J.C_MR_START_NS] = 0                  # the period starts at the call
+    _call(state)
+    start = int(state.ctr[J.C_MR_START_NS])
+    assert start >= t
+    ons = _rows(state, E.NOTE_ON)
+    assert ons[:, E.EV_KEY].tolist() == keys
+    want = [min(max((a + PERIOD_NS - start) * RATE // 1_000_000_000, 0), N_FRAMES - 1)
+            for a in arrivals]
+    assert ons[:, E.EV_OFFSET].astype(int).tolist() == want
+    # 0.1 ms apart = 4.8 frames apart (one period of latency, constant), none clamped
+    assert want[0] > 0 and want[-1] < N_FRAMES - 1, (want, start - t)
+    assert np.all(np.diff(want) >= 4) and np.all(np.diff(want) <= 5), want
+    assert state.ctr[J.C_MR_MESSAGES] == 10
+    assert state.ctr[J.C_MR_HEAD] - state.ctr[J.C_MR_TAIL] == 1
+    assert engine.sounding_voices() == 8            # 10 note-ons on 8 voices
+
+
+def test_a_burst_of_10000_controllers_never_loses_a_note_off():
+    engine, state = _state()
+    writer = MR.RingWriter(state)
+    _call(state)
+    t = time.monotonic_ns() - PERIOD_NS
+    notes, ccs = 0, 0
+    keys = (55, 59, 62, 67)
+    for i in range(10_000):
+        assert writer.push(bytes((0xB0, 1, i % 128)), t + i)
+        ccs += 1
+        if i % 1000 == 10:                          # a note-on, then its note-off
+            key = keys[(i // 1000) % 4]
+            assert writer.push(bytes((0x90, key, 90)), t + i)
+            assert writer.push(bytes((0x80, key, 0)), t + i)
+            notes += 2
+    state.events[:] = -1.0
+    state.ctr[J.C_MR_START_NS] = 0
+    _call(state)
+    room = state.events.shape[0] // J.MR_ROWS_PER_MSG
+    kept_cc = room - notes
+    assert state.ctr[J.C_MR_DROPPED] == ccs - kept_cc       # the oldest controllers
+    assert state.ctr[J.C_MR_MESSAGES] == notes + kept_cc
+    assert state.ctr[J.C_MR_TAIL] == state.ctr[J.C_MR_HEAD]  # nothing left behind
+    assert len(_rows(state, E.NOTE_ON)) == notes // 2
+    assert len(_rows(state, E.NOTE_OFF)) == notes // 2       # every note-off
+    assert state.ctr[J.C_DROPPED] == 0
+
+
+def test_ring_full_drops_controllers_and_waits_with_notes():
+    engine, state = _state()
+    writer = MR.RingWriter(state)
+    t = time.monotonic_ns() - 10 * PERIOD_NS
+    cap = J.MIDI_RING
+    for i in range(cap):
+        assert writer.push(bytes((0xB0, 1, i % 128)), t)
+    assert not writer.push(bytes((0xB0, 1, 5)), t)           # full: dropped, counted
+    assert state.ctr[J.C_MR_FULL] == 1
+    done = []
+    th = threading.Thread(target=lambda: done.append(writer.push(bytes((0x80, 60, 0)), t)))
+    th.start()
+    time.sleep(0.05)
+    assert not done                                          # a note-off waits for room
+    _call(state)                                             # the callback makes room
+    th.join(timeout=2.0)
+    assert done == [True]
+    assert state.ctr[J.C_MR_FULL] == 1
+
+
+def test_keeps_notes_twins_agree():
+    from numba import njit
+
+    kernel = njit(J._keeps_notes)
+    for msg in ((0x90, 60, 1), (0x80, 60, 0), (0xB0, 64, 0), (0xB0, 66, 0), (0xB0, 123, 0),
+                (0xB0, 1, 3), (0xE0, 0, 64), (0xD0, 3), (0xC0, 1), (0xA0, 60, 3)):
+        arr = np.array(msg + (0,) * (4 - len(msg)), dtype=np.uint8)
+        assert bool(kernel(arr, len(msg))) == MR.keeps_notes(bytes(msg)), msg
+
+
+# --- live: rtmidi's JACK API -> the ring -> our output, for both drivers ---------------------
+# RtMidi's JACK backend stamps every message of a JACK cycle with one time (the cycle's,
+# jack_get_time() in its process callback: the event's frame inside the cycle is
+# dropped), so notes sent at arbitrary frames could not be told apart within a period
+# whatever the ring does. The notes go out at period starts; what is measured is that
+# the ring keeps the latency constant -- the old forwarder (a Python thread posting at
+# the next period's start) jumped by whole periods with its polling and the GIL.
+LIVE_NOTES = 20
+LIVE_SPACING_S = 0.5
+LIVE_SPREAD_MS = 1.0
+LIVE_MIN_NOTES = 16          # of 20: a note in a period the VM made late is not measured
+LIVE_MAX_LATENCY_FRAMES = 2 * N_FRAMES
+LIVE_MAX_LOST = 3            # of 60 messages
+
+
+def _live_run(driver, tmp_path):
+    import json
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    import pytest
+
+    from console import UNDERTONE
+    from rt_tools.jackd import jack_env, server_running
+    from test_portaudio_rt import _unavailable
+
+    if not server_running():
+        _unavailable("no JACK server running (scripts/test.sh starts one)")
+    try:
+        import jack  # noqa: F401  (sender and recorder)
+        import rtmidi
+    except ImportError as exc:
+        _unavailable(f"{exc.name} is not installed")
+    if rtmidi.API_UNIX_JACK not in rtmidi.get_compiled_api():
+        _unavailable("python-rtmidi has no JACK API")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    tools = os.path.join(root, "tests", "rt_tools")
+    env = {**jack_env(), "PYTHONPATH": root}
+    client = f"ut_ring_{driver}"
+    stats = tmp_path / "stats.json"
+    play = subprocess.Popen([UNDERTONE, "play", "--driver", driver, "--client-name", client,
+                             "--virtual-midi", "ut_keys", "--duration", "60", "--stats",
+                             str(stats)], cwd=root, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    rec = None
+    try:
+        first = play.stdout.readline()
+        assert first.startswith("playing"), (first, play.stderr.read() if play.poll() else "")
+        time.sleep(0.5)
+        ports = subprocess.run(["jack_lsp"], env=env, capture_output=True, text=True,
+                               timeout=10).stdout.splitlines()
+        midi = [p for p in ports if p.endswith(":ut_keys")]
+        out = [p for p in ports if p.startswith(f"{client}:out")]
+        assert len(midi) == 1 and out, ports
+        events = []
+        for i in range(LIVE_NOTES):
+            t = int((0.3 + i * LIVE_SPACING_S) * RATE) // N_FRAMES * N_FRAMES
+            events.append((t - int(0.2 * RATE) // N_FRAMES * N_FRAMES, [0xB0, 120, 0]))
+            events.append((t, [0x90, 60 + i % 12, 100]))
+            events.append((t + int(0.3 * RATE), [0x80, 60 + i % 12, 0]))
+        events.sort(key=lambda e: e[0])
+        (tmp_path / "sched.json").write_text(json.dumps({"events": events}))
+        rec = subprocess.Popen([sys.executable, os.path.join(tools, "recorder.py"),
+                                str(tmp_path / "rec.npy"), "--from", out[0], "--name",
+                                f"ut_rec_{driver}"], stdin=subprocess.PIPE,
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               env=env)
+        assert rec.stdout.readline().strip() == "ready"
+        snd = subprocess.run([sys.executable, os.path.join(tools, "sender.py"),
+                              str(tmp_path / "sched.json"), str(tmp_path / "sent.json"),
+                              "--to", midi[0], "--clock-to", f"ut_rec_{driver}:clock",
+                              "--name", f"ut_snd_{driver}"], env=env, capture_output=True,
+                             text=True, timeout=120)
+        assert snd.returncode == 0, snd.stderr
+        time.sleep(0.5)
+        rec.communicate("stop\n", timeout=60)
+        play.send_signal(signal.SIGINT)
+        play.communicate(timeout=20)
+    finally:
+        for p in (play, rec):
+            if p is not None and p.poll() is None:
+                p.kill()
+    assert play.returncode == 0
+    sent = json.loads((tmp_path / "sent.json").read_text())
+    r = np.load(tmp_path / "rec.npy")
+    audio, clock = r[:, 0], r[:, 1].astype(np.int64)
+    lat = []
+    for frame, data in sent["events"]:
+        if data[0] != 0x90:
+            continue
+        hit = np.flatnonzero(clock == frame % (1 << 24))
+        if hit.size != 1:
+            continue
+        nz = np.flatnonzero(audio[hit[0]: hit[0] + 4 * N_FRAMES] != 0.0)
+        lat.append(int(nz[0]) if nz.size else 10 ** 6)
+    lat = np.array(lat)
+    data = json.loads(stats.read_text())
+    med = float(np.median(lat))
+    close = np.abs(lat - med) <= 0.5 * LIVE_SPREAD_MS * RATE / 1000
+    print(f"\n[ring] {driver}: MIDI (rtmidi JACK API) -> audio latency frames {lat.tolist()} "
+          f"(median {1e3 * med / RATE:.2f} ms; {int(close.sum())} of {lat.size} within "
+          f"{LIVE_SPREAD_MS} ms); ring messages {data['midi_ring_messages']}, dropped "
+          f"{data['midi_ring_dropped']}; xruns {data['xruns']}")
+    # RtMidi's own JACK client loses what was sent in a cycle it missed (the VM's noise)
+    assert len(events) - LIVE_MAX_LOST <= data["midi_ring_messages"] <= len(events)
+    assert data["midi_ring_dropped"] == 0
+    assert close.sum() >= LIVE_MIN_NOTES, lat
+    assert 0 <= med <= LIVE_MAX_LATENCY_FRAMES
+
+
+def test_live_rtmidi_notes_keep_a_constant_latency_portaudio(tmp_path):
+    _live_run("portaudio", tmp_path)
+
+
+def test_live_rtmidi_notes_keep_a_constant_latency_jack(tmp_path):
+    _live_run("jack", tmp_path)
