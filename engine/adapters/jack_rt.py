@@ -341,6 +341,8 @@ def _ring_period(tab, ctr, events, n_ev, n, now_ns):
         d = now_ns - (last + period_ns)
         if 0 <= d <= period_ns:
             start = last + period_ns + min(d, MR_DRIFT_NS)
+    if now_ns == 0:              # no clock (no clock_gettime): every message now, at frame 0
+        start = np.int64(1) << 62
     ctr[C_MR_START_NS] = start
     head = ctr[C_MR_HEAD]
     N.fence_acquire()                # the messages were written before head was published
