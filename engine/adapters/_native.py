@@ -43,6 +43,7 @@ from numba.extending import intrinsic
 from ..errors import DeviceError
 
 LIBJACK_NAMES = ("libjack.so.0", "libjack.so")
+NO_LIBJACK_MESSAGE = "libjack.so.0 not found"
 NO_SERVER_MESSAGE = "no JACK server running; start one with: jackd -d dummy -r 48000 -p 128"
 
 # --- JACK constants (jack/types.h) --------------------------------------------------------
@@ -107,6 +108,8 @@ class LibJack:
         self._proto("jack_midi_event_get", c_int, [c_void_p, c_void_p, c_uint32])
         self._proto("jack_get_time", ctypes.c_uint64, [])
         self._proto("jack_last_frame_time", c_uint32, [c_void_p])
+        self._proto("jack_set_error_function", None, [c_void_p])
+        self._proto("jack_set_info_function", None, [c_void_p])
         self._proto("jack_port_get_latency_range", None,
                     [c_void_p, c_int, ctypes.POINTER(c_uint32 * 2)])
 
@@ -156,6 +159,18 @@ def quiet_stderr():
         os.close(devnull)
 
 
+def clock_address() -> tuple[int, int]:
+    """(clock_gettime's address, CLOCK_MONOTONIC) from the C library, for a kernel to
+    read the clock that ``time.monotonic_ns()`` reads; (0, 0) where there is none."""
+    import time
+
+    try:
+        fn = ctypes.CDLL(None).clock_gettime
+        return ctypes.cast(fn, ctypes.c_void_p).value or 0, int(time.CLOCK_MONOTONIC)
+    except (OSError, AttributeError):
+        return 0, 0
+
+
 MCL_CURRENT = 1
 MCL_FUTURE = 2
 
@@ -193,7 +208,7 @@ def load_libjack() -> LibJack:
             return LibJack(ctypes.CDLL(name))
         except OSError:
             continue
-    raise DeviceError("libjack.so.0 not found; install the JACK client library "
+    raise DeviceError(f"{NO_LIBJACK_MESSAGE}; install the JACK client library "
                       "(Debian: apt-get install jackd2)")
 
 
@@ -265,6 +280,30 @@ def call_u64(typingctx, fn):
         return builder.call(_fnptr(builder, args[0], fnty), [])
 
     return types.int64(types.int64), codegen
+
+
+@intrinsic
+def call_i32_i32_ptr(typingctx, fn, a, b):
+    """``int fn(int a, void* b)`` (clock_gettime) -> int64."""
+    def codegen(context, builder, sig, args):
+        fnty = ir.FunctionType(_I32, [_I32, _I8P])
+        pa = builder.trunc(args[1], _I32) if args[1].type.width > 32 else args[1]
+        res = builder.call(_fnptr(builder, args[0], fnty), [pa, builder.inttoptr(args[2], _I8P)])
+        return builder.sext(res, _I64)
+
+    return types.int64(types.int64, a, types.int64), codegen
+
+
+@intrinsic
+def address_of(typingctx, ptr):
+    """``void*`` -> its address as int64 (the reverse of :func:`voidptr`)."""
+    if not isinstance(ptr, types.RawPointer):
+        return None
+
+    def codegen(context, builder, sig, args):
+        return builder.ptrtoint(args[0], _I64)
+
+    return types.int64(ptr), codegen
 
 
 @intrinsic
@@ -356,4 +395,5 @@ def python_api_calls(llvm_ir: str) -> list[str]:
 
 __all__ = ["LibJack", "load_libjack", "CEntryPoint", "python_api_calls", "voidptr",
            "call_ptr_ptr_u32", "call_u32_ptr", "call_i32_ptr_ptr_u32", "call_u64",
+           "call_i32_i32_ptr", "address_of",
            "fence_acquire", "fence_release"]

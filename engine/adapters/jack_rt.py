@@ -34,6 +34,10 @@ Per period the callback
 4. records its own duration (``jack_get_time``, microseconds) into a ring, and
    counts callbacks, missed periods, MIDI events and dropped events.
 
+Steps 1 and 3 are ``_begin_period`` and ``_render_period``, which the PortAudio
+callback (engine/adapters/portaudio_rt.py) runs too, on the same
+:class:`CallbackState`; it writes PortAudio's interleaved buffer instead of ports.
+
 Lifecycle (CLAP-style): ``JackStream(engine)`` [main-thread] opens the client and
 registers the ports; ``start()`` [main-thread] compiles or loads and warms every
 kernel, then activates; ``stop()`` [main-thread] fades out through an all-notes-off
@@ -71,6 +75,13 @@ MISS_LOG = 256                   # latest irregular frame-time steps kept (frame
 OFFLINE_MIDI = 256               # MIDI messages queued for an offline (warm/test) period
 OFFLINE_MIDI_BYTES = 8
 OFFLINE_BLOCKS = 4               # an offline period may be this many max_blocks long
+MIDI_RING = 1 << 14      # rtmidi messages in flight (a burst of 10 000 in one period fits)
+MIDI_RING_BYTES = 4      # channel messages are at most 3 bytes
+MR_TIME = 0              # mring_t columns: arrival (CLOCK_MONOTONIC ns), byte count
+MR_SIZE = 1
+MR_FIELDS = 2
+MR_ROWS_PER_MSG = 2      # event rows a message may need, for the period's budget
+MR_DRIFT_NS = 2000       # the period clock follows late callbacks by this much per period
 STOP_TIMEOUT_S = 1.0
 STOP_PERIODS = 3                 # periods to wait for the fade before deactivating
 
@@ -92,7 +103,15 @@ C_POST_HEAD = 13         # main: rows of the post ring published
 C_OFFLINE = 14           # main: 1 = an offline period (no JACK calls: warm-up, tests)
 C_OFFLINE_MIDI = 15      # main: MIDI messages queued for the offline period
 C_MISS_EVENTS = 16       # audio: irregular frame-time steps seen (rows written to ``misses``)
-N_COUNTERS = 17
+# The MIDI ring (rtmidi input -> the callback; single producer, single consumer):
+C_MR_HEAD = 17           # MIDI thread: messages published
+C_MR_TAIL = 18           # audio: messages consumed (translated, dropped)
+C_MR_DROPPED = 19        # audio: note-less messages dropped (more due than a period holds)
+C_MR_FULL = 20           # MIDI thread: note-less messages dropped, the ring being full
+C_MR_START_NS = 21       # audio: the current period's start on CLOCK_MONOTONIC (smoothed)
+C_MR_DEFERRED = 22       # audio: periods that left note messages for the next one
+C_MR_MESSAGES = 23       # audio: ring messages translated
+N_COUNTERS = 24
 
 # --- the table handed to the callback as its void* --------------------------------------------
 T_FN_PORT_GET_BUFFER = 0
@@ -106,6 +125,12 @@ T_N_OUT = 7
 T_MAX_BLOCK = 8
 T_BLOCK_RING = 9
 T_POST_RING = 10
+# Slots 11..15: the clock (block times of the PortAudio callback, the MIDI ring's period
+# clock for both) and the stream's rate.
+T_FN_CLOCK = 11          # clock_gettime's address (0: durations not measured)
+T_CLOCK_ID = 12          # CLOCK_MONOTONIC
+T_RATE_HZ = 13           # the stream's sample rate, frames per second
+T_TIMESPEC = 14          # two words: the audio thread's struct timespec
 T_OUT_PORT = 16          # T_OUT_PORT + c: output port c
 T_ARRAYS = T_OUT_PORT + MAX_OUTPUTS
 DESC = 4                 # per array: address, shape[0], shape[1], shape[2]
@@ -117,6 +142,7 @@ ARRAYS = (
     ("out", np.float32, 2), ("events", np.float64, 2), ("chunk", np.float64, 2),
     ("post", np.float64, 2), ("midi_ev", np.int64, 1),
     ("omidi_len", np.int64, 2), ("omidi", np.uint8, 2), ("oout", np.float32, 2),
+    ("mring_t", np.int64, 2), ("mring_b", np.uint8, 2),
     ("tstate", np.int64, 1), ("tfloat", np.float64, 1), ("maps", np.float64, 2),
     ("order", np.int64, 1), ("phys", np.float64, 2), ("coef", np.float64, 3),
     ("lanes", np.float64, 2), ("lane_i", np.int64, 2), ("lane_f", np.float64, 2),
@@ -146,6 +172,8 @@ S_MIDI_EV = _SLOT["midi_ev"]
 S_OMIDI_LEN = _SLOT["omidi_len"]
 S_OMIDI = _SLOT["omidi"]
 S_OOUT = _SLOT["oout"]
+S_MRING_T = _SLOT["mring_t"]
+S_MRING_B = _SLOT["mring_b"]
 S_TSTATE = _SLOT["tstate"]
 S_TFLOAT = _SLOT["tfloat"]
 S_MAPS = _SLOT["maps"]
@@ -262,40 +290,148 @@ def _run_engine(tab, frames, out, events, n_events):
         _f64_1(tab, S_MIX_BRIDGE), _f64_2(tab, S_PROBE_V), _u8_2(tab, S_PROBE_STICK))
 
 
-@njit(**CALLBACK)
-def _process(nframes, arg):
-    """[audio-thread] JACK's process callback: one period in, every port buffer filled."""
-    tab = carray(arg, (TABLE_SIZE,), np.int64)
-    ctr = _i64_1(tab, S_CTR)
-    offline = ctr[C_OFFLINE] != 0
-    t0 = 0
-    if not offline:
-        t0 = N.call_u64(tab[T_FN_GET_TIME])
-    n = np.int64(nframes)
-    n_out = tab[T_N_OUT]
-    events = _f64_2(tab, S_EVENTS)
-    out = _f32_2(tab, S_OUT)
+@helper
+def _clock_ns(tab):
+    """[audio-thread] CLOCK_MONOTONIC in nanoseconds, through clock_gettime's raw
+    address in the table (0 without one)."""
+    if tab[T_FN_CLOCK] == 0:
+        return np.int64(0)
+    ts = tab.ctypes.data + 8 * T_TIMESPEC
+    N.call_i32_i32_ptr(tab[T_FN_CLOCK], tab[T_CLOCK_ID], ts)
+    return tab[T_TIMESPEC] * 1_000_000_000 + tab[T_TIMESPEC + 1]
+
+
+@helper
+def _keeps_notes(msg, size):
+    """A message the ring never drops: note on/off, and the controllers that end notes
+    (sustain 64, sostenuto 66, channel mode 120..127)."""
+    if size < 1:
+        return False
+    kind = np.int64(msg[0]) & 0xF0
+    if kind == MK.STATUS_NOTE_ON or kind == MK.STATUS_NOTE_OFF:
+        return True
+    if kind == MK.STATUS_CONTROL_CHANGE and size >= 2:
+        cc = np.int64(msg[1])
+        return cc == 64 or cc == 66 or cc >= 120
+    return False
+
+
+@helper
+def _ring_period(tab, ctr, events, n_ev, n, now_ns):
+    """[audio-thread] The rtmidi messages due in this period, at their frames.
+
+    The period's start is CLOCK_MONOTONIC at the callback, smoothed: a callback can
+    only be late, so the start follows an earlier one at once and a later one by
+    MR_DRIFT_NS per period (clock drift), and resynchronises after a gap. A message
+    that arrived at ``a`` sounds one period later, at frame
+    ``(a + period - start) * rate`` of the period beginning at ``start`` (a constant
+    latency of one period, as a hardware synth schedules incoming MIDI); older ones
+    at frame 0; later ones wait for the next period.
+
+    More messages due than the period's event rows can hold: the oldest note-less
+    ones are dropped first (counted in C_MR_DROPPED); note messages are never
+    dropped -- what does not fit waits for the next period (C_MR_DEFERRED)."""
+    rate = tab[T_RATE_HZ]
+    if rate <= 0 or n <= 0:
+        return n_ev
+    period_ns = n * 1_000_000_000 // rate
+    last = ctr[C_MR_START_NS]
+    start = now_ns
+    if last != 0:
+        d = now_ns - (last + period_ns)
+        if 0 <= d <= period_ns:
+            start = last + period_ns + min(d, MR_DRIFT_NS)
+    if now_ns == 0:              # no clock (no clock_gettime): every message now, at frame 0
+        start = np.int64(1) << 62
+    ctr[C_MR_START_NS] = start
+    head = ctr[C_MR_HEAD]
+    N.fence_acquire()                # the messages were written before head was published
+    tail = ctr[C_MR_TAIL]
+    if head == tail:
+        return n_ev
+    mt = _i64_2(tab, S_MRING_T)
+    mb = _u8_2(tab, S_MRING_B)
+    cap = mt.shape[0]
+    end = tail
+    notes = 0
+    while end < head and mt[end % cap, MR_TIME] < start:
+        row = end % cap
+        if _keeps_notes(mb[row], mt[row, MR_SIZE]):
+            notes += 1
+        end += 1
+    due = end - tail
+    room = (events.shape[0] - n_ev) // MR_ROWS_PER_MSG
+    drop = 0
+    if due > room:
+        drop = (due - notes) - max(room - notes, 0)
+    tstate = _i64_1(tab, S_TSTATE)
+    tfloat = _f64_1(tab, S_TFLOAT)
+    maps = _f64_2(tab, S_MAPS)
+    kept = 0
+    i = tail
+    while i < end:
+        row = i % cap
+        size = mt[row, MR_SIZE]
+        if not _keeps_notes(mb[row], size):
+            if drop > 0:
+                drop -= 1
+                ctr[C_MR_DROPPED] += 1
+                i += 1
+                continue
+        if kept >= room:
+            ctr[C_MR_DEFERRED] += 1
+            break
+        a = mt[row, MR_TIME]
+        off = (a + period_ns - start) * rate // 1_000_000_000
+        off = min(max(off, 0), n - 1)
+        n_ev = MK.translate_bytes(mb[row], size, off, tstate, tfloat, maps, events, n_ev)
+        ctr[C_MR_MESSAGES] += 1
+        kept += 1
+        i += 1
+    N.fence_release()                # done reading before the producer may reuse the rows
+    ctr[C_MR_TAIL] = i
+    return n_ev
+
+
+@helper
+def _sort_rows(events, lo, n_ev):
+    """Stable insertion sort of events[lo:n_ev] by offset (rows from two MIDI sources)."""
+    for i in range(lo + 1, n_ev):
+        j = i
+        while j > lo and events[j - 1, E.EV_OFFSET] > events[j, E.EV_OFFSET]:
+            for f in range(E.EV_FIELDS):
+                tmp = events[j - 1, f]
+                events[j - 1, f] = events[j, f]
+                events[j, f] = tmp
+            j -= 1
+
+
+@njit(**KERNEL)
+def _mring_push(ctr, mt, mb, t_ns, msg, size):
+    """[MIDI-thread] Publish one message that arrived at ``t_ns`` (CLOCK_MONOTONIC);
+    1 if it went in, 0 if the ring is full (lock-free, never blocks)."""
+    cap = mt.shape[0]
+    head = ctr[C_MR_HEAD]
+    N.fence_acquire()                # see the callback's latest tail
+    if head - ctr[C_MR_TAIL] >= cap:
+        return 0
+    row = head % cap
+    k = min(size, mb.shape[1])
+    mt[row, MR_TIME] = t_ns
+    mt[row, MR_SIZE] = k
+    for b in range(k):
+        mb[row, b] = msg[b]
+    N.fence_release()                # the message is visible before the new head
+    ctr[C_MR_HEAD] = head + 1
+    return 1
+
+
+@helper
+def _begin_period(tab, ctr, events, offline):
+    """[audio-thread] The start of every period, whatever the driver: the stop request
+    (an all-notes-off row) and the rows the main thread posted, at offset 0.
+    Returns (stop stage for this period, rows in ``events``)."""
     n_ev = 0
-
-    # Missed periods: the cycle's frame time advances by exactly one period per call.
-    # A cycle JACK ran without us is time the engine never saw: everything still
-    # sounding is a period late from then on (until it is silenced), so log where.
-    if not offline:
-        frame = N.call_u32_ptr(tab[T_FN_LAST_FRAME_TIME], tab[T_CLIENT])
-        if ctr[C_CALLBACKS] == 0:
-            ctr[C_FIRST_FRAME] = frame
-        elif n > 0:
-            step = (frame - ctr[C_LAST_FRAME]) & U32_MASK
-            if step != n:
-                lost = max(step // n - 1, 0)
-                ctr[C_MISSED] += lost
-                misses = _i64_2(tab, S_MISSES)
-                row = ctr[C_MISS_EVENTS] % misses.shape[0]
-                misses[row, 0] = frame
-                misses[row, 1] = lost
-                ctr[C_MISS_EVENTS] += 1
-        ctr[C_LAST_FRAME] = frame
-
     # Stopping: an all-notes-off and a fade in one period, then silence.
     stage = ctr[C_STOP_STAGE]
     if stage == 0 and ctr[C_STOP_REQ] != 0:
@@ -322,44 +458,42 @@ def _process(nframes, arg):
             tail += 1
         N.fence_release()        # done reading the rows before the writer may reuse them
         ctr[C_POST_TAIL] = tail
+    return stage, n_ev
 
-    # MIDI: every event of this period, at its own frame.
+
+@helper
+def _offline_midi(tab, ctr, events, n_ev):
+    """[main-thread, offline period] The queued (frame, bytes) messages, translated."""
     tstate = _i64_1(tab, S_TSTATE)
     tfloat = _f64_1(tab, S_TFLOAT)
     maps = _f64_2(tab, S_MAPS)
-    if offline:
-        lens = _i64_2(tab, S_OMIDI_LEN)
-        msgs = _u8_2(tab, S_OMIDI)
-        count = min(ctr[C_OFFLINE_MIDI], lens.shape[0])
-        for i in range(count):
-            n_ev = MK.translate_bytes(msgs[i], lens[i, OM_SIZE], lens[i, OM_TIME], tstate,
-                                      tfloat, maps, events, n_ev)
-            ctr[C_MIDI_EVENTS] += 1
-    elif tab[T_MIDI_PORT] != 0:
-        mbuf = N.call_ptr_ptr_u32(tab[T_FN_PORT_GET_BUFFER], tab[T_MIDI_PORT], nframes)
-        if mbuf != 0:
-            midi_ev = _i64_1(tab, S_MIDI_EV)
-            ev_addr = tab[S_MIDI_EV]
-            count = N.call_u32_ptr(tab[T_FN_MIDI_EVENT_COUNT], mbuf)
-            for i in range(count):
-                if N.call_i32_ptr_ptr_u32(tab[T_FN_MIDI_EVENT_GET], ev_addr, mbuf, i) != 0:
-                    continue
-                t = midi_ev[N.MIDI_EVENT_TIME] & U32_MASK
-                size = midi_ev[N.MIDI_EVENT_SIZE]
-                data = midi_ev[N.MIDI_EVENT_BUFFER]
-                if data == 0 or size <= 0:
-                    continue
-                msg = carray(N.voidptr(data), (size,), np.uint8)
-                n_ev = MK.translate_bytes(msg, size, t, tstate, tfloat, maps, events, n_ev)
-                ctr[C_MIDI_EVENTS] += 1
+    lens = _i64_2(tab, S_OMIDI_LEN)
+    msgs = _u8_2(tab, S_OMIDI)
+    count = min(ctr[C_OFFLINE_MIDI], lens.shape[0])
+    for i in range(count):
+        n_ev = MK.translate_bytes(msgs[i], lens[i, OM_SIZE], lens[i, OM_TIME], tstate,
+                                  tfloat, maps, events, n_ev)
+        ctr[C_MIDI_EVENTS] += 1
+    return n_ev
+
+
+@helper
+def _render_period(tab, ctr, n, events, n_ev, stage, offline, interleaved):
+    """[audio-thread] Run the engine over the period's ``n`` frames and fill the whole
+    output: the offline buffer, else the interleaved float32 buffer at address
+    ``interleaved`` (n x T_N_OUT, PortAudio), else (0) every JACK output port.
+
+    The engine runs in chunks of at most max_block, events moved to their chunk.
+    The rows are in time order: stop and posted rows at 0 first, then the MIDI
+    events in time order. ``stage`` 1 fades the period out, 2 writes silence;
+    the stage reached is stored in C_STOP_STAGE."""
+    tstate = _i64_1(tab, S_TSTATE)
     dropped = tstate[MK.T_DROPPED]       # the translator counts what did not fit
     if dropped != 0:
         ctr[C_DROPPED] += dropped
         tstate[MK.T_DROPPED] = 0
-
-    # Audio: the engine in chunks of at most max_block, events moved to their chunk.
-    # The rows are in time order: stop and posted rows at 0 first, then the MIDI
-    # events, which JACK keeps sorted by time.
+    n_out = tab[T_N_OUT]
+    out = _f32_2(tab, S_OUT)
     max_block = tab[T_MAX_BLOCK]
     chunk = _f64_2(tab, S_CHUNK)
     if n > max_block:
@@ -392,10 +526,14 @@ def _process(nframes, arg):
             for i in range(min(frames, oout.shape[0] - start)):
                 for c in range(out.shape[1]):
                     oout[start + i, c] = out[i, c]
+        elif interleaved != 0:
+            dst = carray(N.voidptr(interleaved), (n, n_out), np.float32)
+            for i in range(frames):
+                for c in range(n_out):
+                    dst[start + i, c] = out[i, min(c, out.shape[1] - 1)]
         else:
             for c in range(n_out):
-                buf = N.call_ptr_ptr_u32(tab[T_FN_PORT_GET_BUFFER], tab[T_OUT_PORT + c],
-                                         nframes)
+                buf = N.call_ptr_ptr_u32(tab[T_FN_PORT_GET_BUFFER], tab[T_OUT_PORT + c], n)
                 if buf == 0:
                     continue
                 dst = carray(N.voidptr(buf), (n,), np.float32)
@@ -406,6 +544,74 @@ def _process(nframes, arg):
     if stage == 1:
         stage = 2
     ctr[C_STOP_STAGE] = stage
+
+
+@njit(**CALLBACK)
+def _process(nframes, arg):
+    """[audio-thread] JACK's process callback: one period in, every port buffer filled."""
+    tab = carray(arg, (TABLE_SIZE,), np.int64)
+    ctr = _i64_1(tab, S_CTR)
+    offline = ctr[C_OFFLINE] != 0
+    t0 = 0
+    if not offline:
+        t0 = N.call_u64(tab[T_FN_GET_TIME])
+    n = np.int64(nframes)
+    events = _f64_2(tab, S_EVENTS)
+
+    # Missed periods: the cycle's frame time advances by exactly one period per call.
+    # A cycle JACK ran without us is time the engine never saw: everything still
+    # sounding is a period late from then on (until it is silenced), so log where.
+    if not offline:
+        frame = N.call_u32_ptr(tab[T_FN_LAST_FRAME_TIME], tab[T_CLIENT])
+        if ctr[C_CALLBACKS] == 0:
+            ctr[C_FIRST_FRAME] = frame
+        elif n > 0:
+            step = (frame - ctr[C_LAST_FRAME]) & U32_MASK
+            if step != n:
+                lost = max(step // n - 1, 0)
+                ctr[C_MISSED] += lost
+                misses = _i64_2(tab, S_MISSES)
+                row = ctr[C_MISS_EVENTS] % misses.shape[0]
+                misses[row, 0] = frame
+                misses[row, 1] = lost
+                ctr[C_MISS_EVENTS] += 1
+        ctr[C_LAST_FRAME] = frame
+
+    stage, n_ev = _begin_period(tab, ctr, events, offline)
+
+    # MIDI from the rtmidi ring (arrival time + one period), then the port's (at its
+    # own frame); both in time order, merged if both had some.
+    ring_lo = n_ev
+    if not offline:
+        n_ev = _ring_period(tab, ctr, events, n_ev, n, _clock_ns(tab))
+    port_lo = n_ev
+    if offline:
+        n_ev = _offline_midi(tab, ctr, events, n_ev)
+    elif tab[T_MIDI_PORT] != 0:
+        tstate = _i64_1(tab, S_TSTATE)
+        tfloat = _f64_1(tab, S_TFLOAT)
+        maps = _f64_2(tab, S_MAPS)
+        mbuf = N.call_ptr_ptr_u32(tab[T_FN_PORT_GET_BUFFER], tab[T_MIDI_PORT], nframes)
+        if mbuf != 0:
+            midi_ev = _i64_1(tab, S_MIDI_EV)
+            ev_addr = tab[S_MIDI_EV]
+            count = N.call_u32_ptr(tab[T_FN_MIDI_EVENT_COUNT], mbuf)
+            for i in range(count):
+                if N.call_i32_ptr_ptr_u32(tab[T_FN_MIDI_EVENT_GET], ev_addr, mbuf, i) != 0:
+                    continue
+                t = midi_ev[N.MIDI_EVENT_TIME] & U32_MASK
+                size = midi_ev[N.MIDI_EVENT_SIZE]
+                data = midi_ev[N.MIDI_EVENT_BUFFER]
+                if data == 0 or size <= 0:
+                    continue
+                msg = carray(N.voidptr(data), (size,), np.uint8)
+                n_ev = MK.translate_bytes(msg, size, t, tstate, tfloat, maps, events, n_ev)
+                ctr[C_MIDI_EVENTS] += 1
+    if port_lo > ring_lo and n_ev > port_lo:
+        _sort_rows(events, ring_lo, n_ev)
+
+    # Audio: the engine in chunks of at most max_block, into every port buffer.
+    _render_period(tab, ctr, n, events, n_ev, stage, offline, 0)
 
     # Timing: this period's duration into the ring.
     if not offline:
@@ -431,6 +637,13 @@ def _shutdown(arg):
     """[any-thread] JACK's on-shutdown callback: the server is gone; remember it."""
     ctr = carray(arg, (N_COUNTERS,), np.int64)
     ctr[C_SHUTDOWN] = 1
+
+
+@njit(**CALLBACK)
+def _silent(msg):
+    """[any-thread] libjack's error and info function once the client runs: say nothing.
+    What can go wrong then (the server going away) is ours to report, in one line."""
+    return
 
 
 @njit(**KERNEL)
@@ -487,6 +700,8 @@ class CallbackState:
         self.omidi = np.zeros((OFFLINE_MIDI, OFFLINE_MIDI_BYTES), dtype=np.uint8)
         self.oout = np.zeros((OFFLINE_BLOCKS * engine.max_block, engine.channels),
                              dtype=np.float32)
+        self.mring_t = np.zeros((MIDI_RING, MR_FIELDS), dtype=np.int64)
+        self.mring_b = np.zeros((MIDI_RING, MIDI_RING_BYTES), dtype=np.uint8)
         self.table = np.zeros(TABLE_SIZE, dtype=np.int64)
         self.table[T_MAX_BLOCK] = engine.max_block
         self.table[T_BLOCK_RING] = BLOCK_RING
@@ -520,6 +735,8 @@ class CallbackState:
         t[T_FN_MIDI_EVENT_GET] = jack.address("jack_midi_event_get")
         t[T_FN_GET_TIME] = jack.address("jack_get_time")
         t[T_FN_LAST_FRAME_TIME] = jack.address("jack_last_frame_time")
+        t[T_FN_CLOCK], t[T_CLOCK_ID] = N.clock_address()
+        t[T_RATE_HZ] = int(jack.jack_get_sample_rate(client)) if client else 0
         t[T_CLIENT] = client or 0
         t[T_MIDI_PORT] = midi_port or 0
         t[T_N_OUT] = len(out_ports)
@@ -563,9 +780,10 @@ class CallbackState:
 
     def reset_counters(self) -> None:
         """[main-thread, not running]"""
-        keep = self.ctr[C_POST_HEAD], self.ctr[C_POST_TAIL]
+        keep = [(c, self.ctr[c]) for c in (C_POST_HEAD, C_POST_TAIL, C_MR_HEAD, C_MR_TAIL)]
         self.ctr[:] = 0
-        self.ctr[C_POST_HEAD], self.ctr[C_POST_TAIL] = keep
+        for c, v in keep:
+            self.ctr[c] = v
         self.ring[:] = 0
         self.misses[:] = 0
 
@@ -576,16 +794,21 @@ _ENTRIES: dict = {}
 def entry_points() -> dict:
     """[main-thread] The C entries of the callbacks, compiled (or loaded) once per process.
 
-    Keys: "process" int(uint32_t, void*), "xrun" int(void*), "shutdown" void(void*).
+    Keys: "process" int(uint32_t, void*), "xrun" int(void*), "shutdown" void(void*),
+    "silent" void(const char*) (libjack's error and info function while running).
     """
     if not _ENTRIES:
         _ENTRIES["process"] = N.CEntryPoint(_process, PROCESS_ARGS, "undertone_jack_process")
         _ENTRIES["xrun"] = N.CEntryPoint(_xrun, ARG_ONLY, "undertone_jack_xrun")
         _ENTRIES["shutdown"] = N.CEntryPoint(_shutdown, ARG_ONLY, "undertone_jack_shutdown",
                                              void_return=True)
+        _ENTRIES["silent"] = N.CEntryPoint(_silent, ARG_ONLY, "undertone_jack_silent",
+                                           void_return=True)
         # the main-thread side of the post ring, compiled before the audio starts
         _post.compile((types.int64[::1], types.float64[:, ::1], types.float64[:, ::1],
                        types.int64))
+        _mring_push.compile((types.int64[::1], types.int64[:, ::1], types.uint8[:, ::1],
+                             types.int64, types.uint8[::1], types.int64))
     return _ENTRIES
 
 
@@ -716,6 +939,10 @@ class JackStream:
         if j.jack_activate(c):
             raise DeviceError(f"cannot activate JACK client {self.client_name}")
         self._started = True
+        # From here on libjack's own stderr lines (e.g. six of them when the server
+        # dies) would only repeat what play reports in one line.
+        j.jack_set_error_function(entries["silent"].address)
+        j.jack_set_info_function(entries["silent"].address)
         if self.connect_to_system:
             self._connect_system()
 
@@ -819,7 +1046,10 @@ class JackStream:
             "callbacks": int(ctr[C_CALLBACKS]),
             "xruns": int(ctr[C_XRUNS]),
             "missed_periods": int(ctr[C_MISSED]),
-            "midi_events": int(ctr[C_MIDI_EVENTS]),
+            "midi_events": int(ctr[C_MIDI_EVENTS] + ctr[C_MR_MESSAGES]),
+            "midi_ring_messages": int(ctr[C_MR_MESSAGES]),
+            "midi_ring_dropped": int(ctr[C_MR_DROPPED] + ctr[C_MR_FULL]),
+            "midi_ring_deferred_periods": int(ctr[C_MR_DEFERRED]),
             "dropped_events": int(ctr[C_DROPPED]),
             "chunked_periods": int(ctr[C_CHUNKED]),
             "block_us_p50": float(p50),
