@@ -172,37 +172,53 @@ def compose(v, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax, 
     same). The ear (intonation) is switched per voice here too.
     """
     held = vinfo[v, V_STATE] == HELD
-    s = effective(v, P_VEL_SENS, vinfo, vparam, chparam, gparam, efl, pmin, pmax)
+    # Every parameter's effective value through one call site in a loop (each
+    # inlined call is a copy of its code and of its arrays' reference counting).
+    s = force = pressure_force = direction = speed = beta = bend = ear = gain = 0.0
+    pid = 0
+    while pid < N_PARAMS:
+        x = effective(v, pid, vinfo, vparam, chparam, gparam, efl, pmin, pmax)
+        if pid == P_VEL_SENS:
+            s = x
+        elif pid == P_FORCE:
+            force = x
+        elif pid == P_PRESSURE_FORCE:
+            pressure_force = x
+        elif pid == P_DIRECTION:
+            direction = x
+        elif pid == P_SPEED:
+            speed = x
+        elif pid == P_BETA:
+            beta = x
+        elif pid == P_BEND:
+            bend = x
+        elif pid == P_INTONATION:
+            ear = x
+        elif pid == P_GAIN:
+            gain = x
+        pid = S.opaque_int(pid + 1)     # a loop, not one copy per parameter
     vel_gain = 1.0 - s + 2.0 * s * vflt[v, VF_VELOCITY]
-    force = effective(v, P_FORCE, vinfo, vparam, chparam, gparam, efl, pmin, pmax)
     if vflt[v, VF_PRESSURE] >= 0.0:
-        force = vflt[v, VF_PRESSURE] * effective(v, P_PRESSURE_FORCE, vinfo, vparam, chparam,
-                                                 gparam, efl, pmin, pmax)
-    direction = effective(v, P_DIRECTION, vinfo, vparam, chparam, gparam, efl, pmin, pmax)
+        force = vflt[v, VF_PRESSURE] * pressure_force
     sign = -1.0 if direction < 0.0 else 1.0
-    speed = (sign * effective(v, P_SPEED, vinfo, vparam, chparam, gparam, efl, pmin, pmax)
-             * vel_gain)
-    beta = effective(v, P_BETA, vinfo, vparam, chparam, gparam, efl, pmin, pmax)
+    speed = sign * speed * vel_gain
     if vflt[v, VF_BRIGHT] >= 0.0:
         b = vflt[v, VF_BRIGHT]
         beta = BRIGHT_BETA_FAR + (BRIGHT_BETA_NEAR - BRIGHT_BETA_FAR) * b
-    pitch = (vinfo[v, V_KEY]
-             + effective(v, P_BEND, vinfo, vparam, chparam, gparam, efl, pmin, pmax)
-             + vflt[v, VF_TUNING] - vflt[v, VF_OPEN_KEY])
+    pitch = vinfo[v, V_KEY] + bend + vflt[v, VF_TUNING] - vflt[v, VF_OPEN_KEY]
     contact = 1.0
     if not held:
         if eng[E_RELEASE] == RELEASE_LIFT:
             contact = 0.0
         else:
             speed = 0.0
-    ear = effective(v, P_INTONATION, vinfo, vparam, chparam, gparam, efl, pmin, pmax)
     phys[v, S.P_EAR] = 1.0 if ear >= 0.5 else 0.0
     tgt[v, P_FORCE] = force * vel_gain
     tgt[v, P_SPEED] = speed
     tgt[v, P_BETA] = beta
     tgt[v, P_PITCH] = pitch
     tgt[v, P_CONTACT] = contact
-    tgt[v, P_GAIN] = effective(v, P_GAIN, vinfo, vparam, chparam, gparam, efl, pmin, pmax)
+    tgt[v, P_GAIN] = gain
     for c in range(S.N_CTL):
         # Clamped into the ranges; NaN (only from arrays written directly) the default.
         tgt[v, c] = sanitise(tgt[v, c], pmin[c], pmax[c], efl[F_DEFAULT + c])
@@ -355,76 +371,83 @@ def apply_event(ev, now, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pm
                 lanes, lane_f, body_lanes, ist, fst, ctl, phys):
     kind = whole(ev[EV_KIND])
     nv = eng[E_VOICES]
+    # The voices lo .. hi-1 the event touches get their targets composed again, in
+    # one loop at the end: one call site of compose (each inlined call is a copy of
+    # its code and of its arrays' reference counting). One exit, no early returns:
+    # each return would release the 17 arrays again.
+    lo = 0
+    hi = 0
+    fresh = False
+    ch = -1
     if kind == NOTE_ON:
         key = ev[EV_KEY]
-        if not (0.0 <= key <= 127.0):       # no MIDI key (NaN and +-inf included): no note
-            return
-        if eng[E_MODE] == MODE_POLY:
-            v = allocate_poly(key, vinfo, nv)
-        else:
-            v = allocate_string(key, now, vinfo, vflt, efl, nv)
-        if v < 0:
-            return
-        was = start_note(v, ev, now, vinfo, vflt, vparam, eng)
-        compose(v, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax, phys)
-        if was == IDLE:
-            # A fresh stroke: the finger and bow are placed, not slid there.
-            for c in (P_FORCE, P_SPEED, P_BETA, P_PITCH, P_GAIN):
-                ctl[v, c] = tgt[v, c]
-            ctl[v, P_CONTACT] = 0.0
-            ist[v, S.I_DIRTY] = 1
+        if 0.0 <= key <= 127.0:       # no MIDI key (NaN and +-inf included): no note
+            if eng[E_MODE] == MODE_POLY:
+                v = allocate_poly(key, vinfo, nv)
+            else:
+                v = allocate_string(key, now, vinfo, vflt, efl, nv)
+            if v >= 0:
+                fresh = start_note(v, ev, now, vinfo, vflt, vparam, eng) == IDLE
+                lo, hi = v, v + 1
     elif kind == NOTE_OFF:
         v = find_note(whole(ev[EV_NOTE_ID]), whole(ev[EV_CHANNEL]), whole(ev[EV_KEY]), vinfo,
                       HELD)
         if v >= 0:
             vinfo[v, V_STATE] = RELEASED
-            compose(v, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax, phys)
+            lo, hi = v, v + 1
     elif kind == PARAM:
         pid = whole(ev[EV_PARAM])
-        if pid < 0 or pid >= gparam.shape[0]:
-            return
-        if math.isnan(ev[EV_VALUE]):
-            return          # NaN: the scope keeps its last good value
-        value = S.clamp(ev[EV_VALUE], pmin[pid], pmax[pid])     # +-inf: the range's end
-        note_id = whole(ev[EV_NOTE_ID])
-        ch = whole(ev[EV_CHANNEL])
-        if note_id >= 0:
-            v = find_note(note_id, -1, -1, vinfo, HELD)
-            if v < 0:
-                v = find_note(note_id, -1, -1, vinfo, RELEASED)
-            if v >= 0:
-                vparam[v, pid] = value
-        elif 0 <= ch < chparam.shape[0]:
-            chparam[ch, pid] = value
-        else:
-            gparam[pid] = value
-            chparam[:, pid] = np.nan
-        for v in range(nv):
-            if vinfo[v, V_STATE] != IDLE:
-                compose(v, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax, phys)
+        # NaN: the scope keeps its last good value
+        if 0 <= pid < gparam.shape[0] and not math.isnan(ev[EV_VALUE]):
+            value = S.clamp(ev[EV_VALUE], pmin[pid], pmax[pid])     # +-inf: the range's end
+            note_id = whole(ev[EV_NOTE_ID])
+            ch = whole(ev[EV_CHANNEL])
+            if note_id >= 0:
+                v = find_note(note_id, -1, -1, vinfo, HELD)
+                if v < 0:
+                    v = find_note(note_id, -1, -1, vinfo, RELEASED)
+                if v >= 0:
+                    vparam[v, pid] = value
+            elif 0 <= ch < chparam.shape[0]:
+                chparam[ch, pid] = value
+            else:
+                gparam[pid] = value
+                chparam[:, pid] = np.nan
+            lo, hi = 0, nv
     elif kind == EXPRESSION:
         v = find_note(whole(ev[EV_NOTE_ID]), whole(ev[EV_CHANNEL]), whole(ev[EV_KEY]), vinfo,
                       HELD)
-        if v < 0 or math.isnan(ev[EV_VALUE]):       # NaN: the note keeps its last value
-            return
-        e = whole(ev[EV_PARAM])
-        if e == EXPR_PRESSURE:
-            vflt[v, VF_PRESSURE] = S.clamp(ev[EV_VALUE], 0.0, 1.0)
-        elif e == EXPR_BRIGHTNESS:
-            vflt[v, VF_BRIGHT] = S.clamp(ev[EV_VALUE], 0.0, 1.0)
-        elif e == EXPR_TUNING:
-            vflt[v, VF_TUNING] = S.clamp(ev[EV_VALUE], -TUNING_RANGE, TUNING_RANGE)
-        compose(v, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax, phys)
+        if v >= 0 and not math.isnan(ev[EV_VALUE]):     # NaN: the note keeps its last value
+            e = whole(ev[EV_PARAM])
+            if e == EXPR_PRESSURE:
+                vflt[v, VF_PRESSURE] = S.clamp(ev[EV_VALUE], 0.0, 1.0)
+            elif e == EXPR_BRIGHTNESS:
+                vflt[v, VF_BRIGHT] = S.clamp(ev[EV_VALUE], 0.0, 1.0)
+            elif e == EXPR_TUNING:
+                vflt[v, VF_TUNING] = S.clamp(ev[EV_VALUE], -TUNING_RANGE, TUNING_RANGE)
+            lo, hi = v, v + 1
     elif kind == ALL_NOTES_OFF or kind == ALL_SOUND_OFF:
         ch = whole(ev[EV_CHANNEL])
-        for v in range(nv):
-            if vinfo[v, V_STATE] == IDLE or (ch >= 0 and vinfo[v, V_CHANNEL] != ch):
+        lo, hi = 0, nv
+    for v in range(lo, hi):
+        if kind == PARAM or kind == ALL_NOTES_OFF or kind == ALL_SOUND_OFF:
+            if vinfo[v, V_STATE] == IDLE:
                 continue
-            if kind == ALL_SOUND_OFF:
-                silence_voice(v, vinfo, lanes, lane_f, body_lanes, ist, fst, ctl)
-            elif vinfo[v, V_STATE] == HELD:
-                vinfo[v, V_STATE] = RELEASED
-            compose(v, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax, phys)
+            if kind != PARAM:
+                if ch >= 0 and vinfo[v, V_CHANNEL] != ch:
+                    continue
+                if kind == ALL_SOUND_OFF:
+                    silence_voice(v, vinfo, lanes, lane_f, body_lanes, ist, fst, ctl)
+                elif vinfo[v, V_STATE] == HELD:
+                    vinfo[v, V_STATE] = RELEASED
+        compose(v, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax, phys)
+    if fresh:
+        # A fresh stroke: the finger and bow are placed, not slid there.
+        v = lo
+        for c in (P_FORCE, P_SPEED, P_BETA, P_PITCH, P_GAIN):
+            ctl[v, c] = tgt[v, c]
+        ctl[v, P_CONTACT] = 0.0
+        ist[v, S.I_DIRTY] = 1
 
 
 @helper
