@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import gc
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -288,12 +289,17 @@ def start_up_s(*, repeats: int = 3, cold: bool = False, helpers: bool = True) ->
         env.pop("UNDERTONE_PREBUILD", None)
         if not helpers:
             env["UNDERTONE_PREBUILD"] = "0"
-        t0 = time.perf_counter()
-        out = subprocess.run([sys.executable, "-c", STARTUP_SCRIPT], env=env,
-                             capture_output=True, text=True, timeout=600)
+        try:
+            t0 = time.perf_counter()
+            out = subprocess.run([sys.executable, "-c", STARTUP_SCRIPT], env=env,
+                                 capture_output=True, text=True, timeout=600)
+            elapsed = time.perf_counter() - t0
+        finally:
+            if tmp:             # the cold run's numba cache: nothing reads it again
+                shutil.rmtree(tmp, ignore_errors=True)
         if "first-block" not in out.stdout:
             raise RuntimeError(f"start-up probe failed: {out.stderr.strip()[-300:]}")
-        times.append(time.perf_counter() - t0)
+        times.append(elapsed)
     if not cold:
         times = times[1:]           # the first run may have filled the cache
     return {"seconds": statistics.median(times), "min": min(times), "max": max(times),
