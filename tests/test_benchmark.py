@@ -1,5 +1,7 @@
 """The benchmark's own measurements are sane (not its speed)."""
 
+import pathlib
+
 import numpy as np
 
 from undertone.engine.studies import benchmark as B
@@ -54,3 +56,35 @@ def test_parallel_cores_is_a_core_count_the_machine_can_have():
     par = B.parallel_cores(loops=3_000_000, repeats=3)
     assert par["overlap_s"] > 0.5 * par["solo_s"], par
     assert 0.8 <= par["cores"] <= 2.2, par
+
+
+def test_a_cold_start_probe_removes_its_numba_cache(monkeypatch, tmp_path):
+    # The probe itself is replaced (a real cold start compiles for many seconds): what
+    # is checked is that each run's temporary cache directory is gone afterwards,
+    # also when the probe fails.
+    import subprocess
+    import tempfile
+    made = []
+    mkdtemp = tempfile.mkdtemp
+
+    def recording_mkdtemp(*args, **kwargs):
+        made.append(mkdtemp(*args, dir=tmp_path, **kwargs))
+        return made[-1]
+
+    def probe(args, env, **kwargs):
+        assert env["NUMBA_CACHE_DIR"] == made[-1]
+        with open(f"{made[-1]}/index", "w") as f:       # numba would write here
+            f.write("x")
+        return subprocess.CompletedProcess(args, 0, "first-block\n" if len(made) < 3 else "",
+                                           "")
+
+    monkeypatch.setattr(B.tempfile, "mkdtemp", recording_mkdtemp)
+    monkeypatch.setattr(B.subprocess, "run", probe)
+    assert B.start_up_s(repeats=2, cold=True)["repeats"] == 2
+    try:
+        B.start_up_s(repeats=1, cold=True)
+    except RuntimeError:
+        pass
+    else:
+        raise AssertionError("a failed probe must raise")
+    assert len(made) == 3 and not any(pathlib.Path(d).exists() for d in made)

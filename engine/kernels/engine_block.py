@@ -594,12 +594,19 @@ def engine_process(frames, out, events, n_events, order, phys, coef, lanes, lane
 # engine_process's parts compiled on their own (_flags.PART, not helpers), so that a
 # cold start can compile them side by side: engine.prebuild gives each tuple to a
 # helper process, which compiles it in order, first waiting for what it needs from
-# the other. Split so that the two take about as long.
-PREBUILD = ((SL.retune, SL.transition_lanes, apply_event),
-            (SL.exponential_lanes, SL.output_lanes, silence_voice, allocate_poly,
-             SL.process_chunk))
-PREBUILD_NEEDS = {SL.process_chunk: (SL.retune, SL.transition_lanes),
-                  apply_event: (silence_voice, allocate_poly)}
+# the other. Split by measured serial compile times (docs/plans/issue14.md, section
+# 3.2, cold-start notes): helper 0's transition_lanes, exponential_lanes and
+# output_lanes (about as long as helper 1's small parts and retune) are ready
+# when helper 1 reaches process_chunk, so it never waits; helper 0 then compiles
+# apply_event and the two activation kernels the engine would otherwise compile
+# after the helpers, serially. The engine itself then compiles engine_process only.
+PREBUILD = ((SL.transition_lanes, SL.exponential_lanes, SL.output_lanes, apply_event,
+             init_voices, reset_engine),
+            (silence_voice, allocate_poly, SL.retune, SL.process_chunk))
+PREBUILD_NEEDS = {SL.process_chunk: (SL.transition_lanes, SL.exponential_lanes,
+                                     SL.output_lanes),
+                  apply_event: (silence_voice, allocate_poly),
+                  reset_engine: (silence_voice,)}
 # The parts' arguments are engine_process's arguments of the same name, or these,
 # which engine_process and its parts compute.
 PART_OWN_TYPES = {name: types.int64 for name in ("start", "n", "now", "c", "v", "lane", "o",
