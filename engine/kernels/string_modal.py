@@ -60,9 +60,7 @@ ch. 7; Schelleng, JASA 53 (1973); Kawano et al. (the seed).
 
 import math
 
-from llvmlite import ir
-from numba import njit, types
-from numba.extending import intrinsic, overload
+from numba import njit
 
 from ._flags import KERNEL, helper
 
@@ -245,38 +243,6 @@ def update_modes(phys, coef, ist, fst, pitch_st, beta_open):
     fst[F_XB] = beta_eff * length
 
 
-NEWTON_STEPS = 12    # the exponential law's Newton iterations (friction_force, release_force)
-
-
-def opaque_int(n):
-    """``n`` itself, but in compiled code a value the optimiser cannot see through.
-
-    A loop counted as ``k = opaque_int(k + 1)`` has a trip count LLVM cannot
-    compute, so it is neither fully unrolled nor runtime-unrolled: a Newton loop
-    around ``exp`` stays one copy of its body instead of twelve (each copy is
-    compile time, in every kernel that links it, on a cold start). The arithmetic
-    inside is the same, iteration for iteration; the counter costs no instruction.
-    """
-    return n
-
-
-@intrinsic
-def _opaque_int64(typingctx, n):
-    def codegen(context, builder, signature, args):
-        i64 = ir.IntType(64)
-        # An empty asm statement that "computes" its output from its input (tied
-        # operands): no code, but LLVM has to treat the value as unknown.
-        return builder.asm(ir.FunctionType(i64, [i64]), "", "=r,0", [args[0]],
-                           side_effect=False)
-    return types.int64(types.int64), codegen
-
-
-@overload(opaque_int, jit_options=dict(nogil=True))
-def _opaque_int_impl(n):
-    if isinstance(n, types.Integer):
-        return lambda n: _opaque_int64(n)
-
-
 @helper
 def raised_cosine(f, start, stop):
     """1 below ``start``, 0 at ``stop``, a raised cosine between."""
@@ -313,15 +279,13 @@ def friction_force(dv_free, admittance, force_n, mu_s, mu_d, v0, law, slipping):
             x = w - a * mu_d
             if 0.0 > x:
                 x = 0.0
-            k = 0
-            while k < NEWTON_STEPS:
+            for _ in range(12):
                 e = dmu * math.exp(-x / v0)
                 g = x - w + a * (mu_d + e)
                 dg = 1.0 - a * e / v0
                 if dg < 1e-12:
                     dg = 1e-12
                 x -= g / dg
-                k = opaque_int(k + 1)       # a loop, not 12 copies of it (opaque_int)
             if x < 0.0:
                 x = 0.0
         mu = mu_d + dmu * math.exp(-x / v0)
@@ -416,15 +380,13 @@ def release_force(sign, admittance, force_n, mu_s, mu_d, v0, law):
     if law == LAW_EXPONENTIAL:
         x = a * dmu
         if a * dmu > v0:
-            k = 0
-            while k < NEWTON_STEPS:
+            for _ in range(12):
                 e = math.exp(-x / v0)
                 g = x - a * dmu * (1.0 - e)
                 dg = 1.0 - a * dmu * e / v0
                 if dg < 1e-12:
                     dg = 1e-12
                 x -= g / dg
-                k = opaque_int(k + 1)       # a loop, not 12 copies of it (opaque_int)
         else:
             x = 0.0
         if x < 0.0:
@@ -489,29 +451,13 @@ def event_forces(release, dv0, dv1, dv2, y0, y1, y2, fn0, fn1, fn2, mu_s, mu_d, 
     margin for a capture, located through ``crossing``). Strict IEEE arithmetic:
     both kernels call it and must agree to the last bit. Returns (kick, retro, tau).
     """
-    fold = False
+    d0, m0, fold = slip_margin(dv0, y0, fn0, mu_s, mu_d, v0, law)
+    d1, m1, _ = slip_margin(dv1, y1, fn1, mu_s, mu_d, v0, law)
+    d2, m2, _ = slip_margin(dv2, y2, fn2, mu_s, mu_d, v0, law)
     if release:
-        # slip_margin's demands, the same operations: all a release needs.
-        g0 = abs(dv0) - (y0 * fn0) * mu_s
-        g1 = abs(dv1) - (y1 * fn1) * mu_s
-        g2 = abs(dv2) - (y2 * fn2) * mu_s
+        g2, g1, g0 = d2, d1, d0
     else:
-        # The three margins through one slip_margin in a loop (one copy of its code,
-        # with its exp and log, in every kernel that links this, not three).
-        g0 = g1 = g2 = 0.0
-        k = 0
-        while k < 3:
-            dv, y, fn = (dv0, y0, fn0) if k == 0 else ((dv1, y1, fn1) if k == 1
-                                                     else (dv2, y2, fn2))
-            _, m, f = slip_margin(dv, y, fn, mu_s, mu_d, v0, law)
-            if k == 0:
-                g0 = m
-                fold = f
-            elif k == 1:
-                g1 = m
-            else:
-                g2 = m
-            k = opaque_int(k + 1)
+        g2, g1, g0 = m2, m1, m0
     sign_prev = 1.0 if dv1 >= 0.0 else -1.0
     return transition(release, dv0, y0, fn0, mu_s, mu_d, v0, law, f_now, f_prev, sign_prev,
                       g2, g1, g0, fold)
