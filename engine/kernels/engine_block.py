@@ -172,53 +172,37 @@ def compose(v, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax, 
     same). The ear (intonation) is switched per voice here too.
     """
     held = vinfo[v, V_STATE] == HELD
-    # Every parameter's effective value through one call site in a loop (each
-    # inlined call is a copy of its code and of its arrays' reference counting).
-    s = force = pressure_force = direction = speed = beta = bend = ear = gain = 0.0
-    pid = 0
-    while pid < N_PARAMS:
-        x = effective(v, pid, vinfo, vparam, chparam, gparam, efl, pmin, pmax)
-        if pid == P_VEL_SENS:
-            s = x
-        elif pid == P_FORCE:
-            force = x
-        elif pid == P_PRESSURE_FORCE:
-            pressure_force = x
-        elif pid == P_DIRECTION:
-            direction = x
-        elif pid == P_SPEED:
-            speed = x
-        elif pid == P_BETA:
-            beta = x
-        elif pid == P_BEND:
-            bend = x
-        elif pid == P_INTONATION:
-            ear = x
-        elif pid == P_GAIN:
-            gain = x
-        pid = S.opaque_int(pid + 1)     # a loop, not one copy per parameter
+    s = effective(v, P_VEL_SENS, vinfo, vparam, chparam, gparam, efl, pmin, pmax)
     vel_gain = 1.0 - s + 2.0 * s * vflt[v, VF_VELOCITY]
+    force = effective(v, P_FORCE, vinfo, vparam, chparam, gparam, efl, pmin, pmax)
     if vflt[v, VF_PRESSURE] >= 0.0:
-        force = vflt[v, VF_PRESSURE] * pressure_force
+        force = vflt[v, VF_PRESSURE] * effective(v, P_PRESSURE_FORCE, vinfo, vparam, chparam,
+                                                 gparam, efl, pmin, pmax)
+    direction = effective(v, P_DIRECTION, vinfo, vparam, chparam, gparam, efl, pmin, pmax)
     sign = -1.0 if direction < 0.0 else 1.0
-    speed = sign * speed * vel_gain
+    speed = (sign * effective(v, P_SPEED, vinfo, vparam, chparam, gparam, efl, pmin, pmax)
+             * vel_gain)
+    beta = effective(v, P_BETA, vinfo, vparam, chparam, gparam, efl, pmin, pmax)
     if vflt[v, VF_BRIGHT] >= 0.0:
         b = vflt[v, VF_BRIGHT]
         beta = BRIGHT_BETA_FAR + (BRIGHT_BETA_NEAR - BRIGHT_BETA_FAR) * b
-    pitch = vinfo[v, V_KEY] + bend + vflt[v, VF_TUNING] - vflt[v, VF_OPEN_KEY]
+    pitch = (vinfo[v, V_KEY]
+             + effective(v, P_BEND, vinfo, vparam, chparam, gparam, efl, pmin, pmax)
+             + vflt[v, VF_TUNING] - vflt[v, VF_OPEN_KEY])
     contact = 1.0
     if not held:
         if eng[E_RELEASE] == RELEASE_LIFT:
             contact = 0.0
         else:
             speed = 0.0
+    ear = effective(v, P_INTONATION, vinfo, vparam, chparam, gparam, efl, pmin, pmax)
     phys[v, S.P_EAR] = 1.0 if ear >= 0.5 else 0.0
     tgt[v, P_FORCE] = force * vel_gain
     tgt[v, P_SPEED] = speed
     tgt[v, P_BETA] = beta
     tgt[v, P_PITCH] = pitch
     tgt[v, P_CONTACT] = contact
-    tgt[v, P_GAIN] = gain
+    tgt[v, P_GAIN] = effective(v, P_GAIN, vinfo, vparam, chparam, gparam, efl, pmin, pmax)
     for c in range(S.N_CTL):
         # Clamped into the ranges; NaN (only from arrays written directly) the default.
         tgt[v, c] = sanitise(tgt[v, c], pmin[c], pmax[c], efl[F_DEFAULT + c])
