@@ -355,76 +355,83 @@ def apply_event(ev, now, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pm
                 lanes, lane_f, body_lanes, ist, fst, ctl, phys):
     kind = whole(ev[EV_KIND])
     nv = eng[E_VOICES]
+    # The voices lo .. hi-1 the event touches get their targets composed again, in
+    # one loop at the end: one call site of compose (each inlined call is a copy of
+    # its code and of its arrays' reference counting). One exit, no early returns:
+    # each return would release the 17 arrays again.
+    lo = 0
+    hi = 0
+    fresh = False
+    ch = -1
     if kind == NOTE_ON:
         key = ev[EV_KEY]
-        if not (0.0 <= key <= 127.0):       # no MIDI key (NaN and +-inf included): no note
-            return
-        if eng[E_MODE] == MODE_POLY:
-            v = allocate_poly(key, vinfo, nv)
-        else:
-            v = allocate_string(key, now, vinfo, vflt, efl, nv)
-        if v < 0:
-            return
-        was = start_note(v, ev, now, vinfo, vflt, vparam, eng)
-        compose(v, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax, phys)
-        if was == IDLE:
-            # A fresh stroke: the finger and bow are placed, not slid there.
-            for c in (P_FORCE, P_SPEED, P_BETA, P_PITCH, P_GAIN):
-                ctl[v, c] = tgt[v, c]
-            ctl[v, P_CONTACT] = 0.0
-            ist[v, S.I_DIRTY] = 1
+        if 0.0 <= key <= 127.0:       # no MIDI key (NaN and +-inf included): no note
+            if eng[E_MODE] == MODE_POLY:
+                v = allocate_poly(key, vinfo, nv)
+            else:
+                v = allocate_string(key, now, vinfo, vflt, efl, nv)
+            if v >= 0:
+                fresh = start_note(v, ev, now, vinfo, vflt, vparam, eng) == IDLE
+                lo, hi = v, v + 1
     elif kind == NOTE_OFF:
         v = find_note(whole(ev[EV_NOTE_ID]), whole(ev[EV_CHANNEL]), whole(ev[EV_KEY]), vinfo,
                       HELD)
         if v >= 0:
             vinfo[v, V_STATE] = RELEASED
-            compose(v, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax, phys)
+            lo, hi = v, v + 1
     elif kind == PARAM:
         pid = whole(ev[EV_PARAM])
-        if pid < 0 or pid >= gparam.shape[0]:
-            return
-        if math.isnan(ev[EV_VALUE]):
-            return          # NaN: the scope keeps its last good value
-        value = S.clamp(ev[EV_VALUE], pmin[pid], pmax[pid])     # +-inf: the range's end
-        note_id = whole(ev[EV_NOTE_ID])
-        ch = whole(ev[EV_CHANNEL])
-        if note_id >= 0:
-            v = find_note(note_id, -1, -1, vinfo, HELD)
-            if v < 0:
-                v = find_note(note_id, -1, -1, vinfo, RELEASED)
-            if v >= 0:
-                vparam[v, pid] = value
-        elif 0 <= ch < chparam.shape[0]:
-            chparam[ch, pid] = value
-        else:
-            gparam[pid] = value
-            chparam[:, pid] = np.nan
-        for v in range(nv):
-            if vinfo[v, V_STATE] != IDLE:
-                compose(v, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax, phys)
+        # NaN: the scope keeps its last good value
+        if 0 <= pid < gparam.shape[0] and not math.isnan(ev[EV_VALUE]):
+            value = S.clamp(ev[EV_VALUE], pmin[pid], pmax[pid])     # +-inf: the range's end
+            note_id = whole(ev[EV_NOTE_ID])
+            ch = whole(ev[EV_CHANNEL])
+            if note_id >= 0:
+                v = find_note(note_id, -1, -1, vinfo, HELD)
+                if v < 0:
+                    v = find_note(note_id, -1, -1, vinfo, RELEASED)
+                if v >= 0:
+                    vparam[v, pid] = value
+            elif 0 <= ch < chparam.shape[0]:
+                chparam[ch, pid] = value
+            else:
+                gparam[pid] = value
+                chparam[:, pid] = np.nan
+            lo, hi = 0, nv
     elif kind == EXPRESSION:
         v = find_note(whole(ev[EV_NOTE_ID]), whole(ev[EV_CHANNEL]), whole(ev[EV_KEY]), vinfo,
                       HELD)
-        if v < 0 or math.isnan(ev[EV_VALUE]):       # NaN: the note keeps its last value
-            return
-        e = whole(ev[EV_PARAM])
-        if e == EXPR_PRESSURE:
-            vflt[v, VF_PRESSURE] = S.clamp(ev[EV_VALUE], 0.0, 1.0)
-        elif e == EXPR_BRIGHTNESS:
-            vflt[v, VF_BRIGHT] = S.clamp(ev[EV_VALUE], 0.0, 1.0)
-        elif e == EXPR_TUNING:
-            vflt[v, VF_TUNING] = S.clamp(ev[EV_VALUE], -TUNING_RANGE, TUNING_RANGE)
-        compose(v, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax, phys)
+        if v >= 0 and not math.isnan(ev[EV_VALUE]):     # NaN: the note keeps its last value
+            e = whole(ev[EV_PARAM])
+            if e == EXPR_PRESSURE:
+                vflt[v, VF_PRESSURE] = S.clamp(ev[EV_VALUE], 0.0, 1.0)
+            elif e == EXPR_BRIGHTNESS:
+                vflt[v, VF_BRIGHT] = S.clamp(ev[EV_VALUE], 0.0, 1.0)
+            elif e == EXPR_TUNING:
+                vflt[v, VF_TUNING] = S.clamp(ev[EV_VALUE], -TUNING_RANGE, TUNING_RANGE)
+            lo, hi = v, v + 1
     elif kind == ALL_NOTES_OFF or kind == ALL_SOUND_OFF:
         ch = whole(ev[EV_CHANNEL])
-        for v in range(nv):
-            if vinfo[v, V_STATE] == IDLE or (ch >= 0 and vinfo[v, V_CHANNEL] != ch):
+        lo, hi = 0, nv
+    for v in range(lo, hi):
+        if kind == PARAM or kind == ALL_NOTES_OFF or kind == ALL_SOUND_OFF:
+            if vinfo[v, V_STATE] == IDLE:
                 continue
-            if kind == ALL_SOUND_OFF:
-                silence_voice(v, vinfo, lanes, lane_f, body_lanes, ist, fst, ctl)
-            elif vinfo[v, V_STATE] == HELD:
-                vinfo[v, V_STATE] = RELEASED
-            compose(v, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax, phys)
+            if kind != PARAM:
+                if ch >= 0 and vinfo[v, V_CHANNEL] != ch:
+                    continue
+                if kind == ALL_SOUND_OFF:
+                    silence_voice(v, vinfo, lanes, lane_f, body_lanes, ist, fst, ctl)
+                elif vinfo[v, V_STATE] == HELD:
+                    vinfo[v, V_STATE] = RELEASED
+        compose(v, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pmin, pmax, phys)
+    if fresh:
+        # A fresh stroke: the finger and bow are placed, not slid there.
+        v = lo
+        for c in (P_FORCE, P_SPEED, P_BETA, P_PITCH, P_GAIN):
+            ctl[v, c] = tgt[v, c]
+        ctl[v, P_CONTACT] = 0.0
+        ist[v, S.I_DIRTY] = 1
 
 
 @helper
@@ -574,12 +581,19 @@ def engine_process(frames, out, events, n_events, order, phys, coef, lanes, lane
 # engine_process's parts compiled on their own (_flags.PART, not helpers), so that a
 # cold start can compile them side by side: engine.prebuild gives each tuple to a
 # helper process, which compiles it in order, first waiting for what it needs from
-# the other. Split so that the two take about as long.
-PREBUILD = ((SL.retune, SL.transition_lanes, apply_event),
-            (SL.exponential_lanes, SL.output_lanes, silence_voice, allocate_poly,
-             SL.process_chunk))
-PREBUILD_NEEDS = {SL.process_chunk: (SL.retune, SL.transition_lanes),
-                  apply_event: (silence_voice, allocate_poly)}
+# the other. Split by measured serial compile times (docs/plans/issue14.md, section
+# 3.2, cold-start notes): helper 0's transition_lanes, exponential_lanes and
+# output_lanes (about as long as helper 1's small parts and retune) are ready
+# when helper 1 reaches process_chunk, so it never waits; helper 0 then compiles
+# apply_event and the two activation kernels the engine would otherwise compile
+# after the helpers, serially. The engine itself then compiles engine_process only.
+PREBUILD = ((SL.transition_lanes, SL.exponential_lanes, SL.output_lanes, apply_event,
+             init_voices, reset_engine),
+            (silence_voice, allocate_poly, SL.retune, SL.process_chunk))
+PREBUILD_NEEDS = {SL.process_chunk: (SL.transition_lanes, SL.exponential_lanes,
+                                     SL.output_lanes),
+                  apply_event: (silence_voice, allocate_poly),
+                  reset_engine: (silence_voice,)}
 # The parts' arguments are engine_process's arguments of the same name, or these,
 # which engine_process and its parts compute.
 PART_OWN_TYPES = {name: types.int64 for name in ("start", "n", "now", "c", "v", "lane", "o",
