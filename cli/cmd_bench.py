@@ -190,15 +190,8 @@ def _builds(report: dict, quick: bool) -> list:
     c_ref = report["c_reference"]
     rows = []
     for label, cpu in BU.host_builds(quick):
-        if cpu is None:
-            voice = next(r for r in report["per_voice"] if r["preset"] == BU.ROW_PRESET
-                         and r["sample_rate_hz"] == BU.ROW_RATE)
-            ceil = next(c for c in report["ceilings"] if c["block"] == BU.ROW_BLOCK
-                        and c["preset"] == BU.ROW_PRESET)
-            m = report["machine"]
-            row = {"target": m["numba_target"], "lane_width": m["lane_width"],
-                   "fma": m["fma"], "voice_ns": voice["ns_per_sample"],
-                   "ceiling_128": ceil["ceiling"], "p99_us": ceil["measured"].get("p99_us")}
+        if cpu is None:             # measured here the way the subprocesses measure theirs
+            row = BU.this_build(quick)
         else:
             _say(f"build       {label}: timing it in a subprocess (NUMBA_CPU_NAME={cpu}; "
                  "a cold compile the first time)")

@@ -65,7 +65,7 @@ def test_bench_quick_reports_figures_in_their_units(tmp_path):
     from undertone.engine.kernels import string_lanes as SL
     builds = {b["build"]: b for b in report["builds"]}
     assert builds["native"]["lane_width"] == SL.LANES == report["machine"]["lane_width"]
-    assert builds["native"]["ceiling_128"] == report["ceilings"][0]["ceiling"]
+    assert builds["native"]["ceiling_128"] >= 1 and builds["native"]["voice_ns"] > 0
     triple, name, feats = _target.numba_target()
     if triple.startswith("x86_64") and _target.vector_bits(triple, name, feats)[0] >= 256:
         hsw = builds["AVX2 (haswell)"]
