@@ -2,6 +2,29 @@
 
     .venv/bin/python benchmarks/latency.py [--json FILE] [--periods 64,128,256]
                                            [--modes async,sync]
+                                           [--paths jack-midi,rtmidi-jack,rtmidi-portaudio]
+
+Three MIDI paths (``--paths``, default all three; a "path" column tells them apart):
+
+- ``jack-midi``: JACK MIDI into the JACK driver (sample-accurate), below.
+- ``rtmidi-jack``: rtmidi input (rtmidi's JACK API: a virtual port opened by
+  ``undertone play --driver jack --virtual-midi NAME``) on the JACK driver, through
+  the MIDI ring (engine/adapters/midi_ring.py).
+- ``rtmidi-portaudio``: the same rtmidi input on the PortAudio driver, on
+  PortAudio's JACK host API (``--host-api JACK --block-size P``).
+
+The two rtmidi paths run ``undertone play`` as a user does, in its own process
+(as tests/test_midi_ring.py::_live_run), and send each run's notes twice over:
+once at offsets spread over the period (as the jack-midi rows) and once at
+period starts. RtMidi's JACK backend stamps every message of a JACK cycle with
+one time (the cycle's: the frame inside it is dropped), so notes at arbitrary
+offsets arrive at a latency that spreads by up to a period -- what a player of a
+USB keyboard on that backend gets, reported as it is ("in-graph" / "spread"); the
+notes at period starts show what the ring itself adds ("period starts"), which
+is constant. The rtmidi rows' total adds the playback latency JACK reports for
+the output port (``jack_lsp -l``); we and RtMidi's client are other processes, so
+our own missed periods come from play's --stats (``our_missed_periods``), not per
+note: a note near one would show as an outlier, never be skipped.
 
 For each JACK period (and each of JACK2's two modes: the default asynchronous
 one, and synchronous ``jackd -S``) this starts its own server
@@ -33,6 +56,7 @@ import importlib.util
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -70,14 +94,21 @@ def _align(frames: float, period_frames: int) -> int:
     return int(-(-int(frames) // period_frames) * period_frames)
 
 
-def _schedule(period_frames: int, fs: int):
-    """[(frame, bytes)] sorted, relative to the sender's start; [(frame, key)] note-ons."""
+def _spread_offsets(period_frames: int) -> list[int]:
+    """offsets 0 .. P-1 evenly: the first and the last frame of the period included"""
+    return [round(i * (period_frames - 1) / (NOTES - 1)) for i in range(NOTES)]
+
+
+def _schedule(period_frames: int, fs: int, offsets=None):
+    """[(frame, bytes)] sorted, relative to the sender's start; [(frame, key)] note-ons.
+    ``offsets``: each note's frame inside its period (default: spread over the period)."""
     events, onsets = [], []
     silence = int(SILENCE_BEFORE_S * fs)
     base, spacing = _align(START_S * fs, period_frames), _align(SPACING_S * fs, period_frames)
-    for i in range(NOTES):
-        # offsets 0 .. P-1 evenly: the first and the last frame of the period included
-        t = base + i * spacing + round(i * (period_frames - 1) / (NOTES - 1))
+    if offsets is None:
+        offsets = _spread_offsets(period_frames)
+    for i, offset in enumerate(offsets):
+        t = base + i * spacing + int(offset)
         key = KEYS[i % len(KEYS)]
         # all-sound-off twice, 4 periods apart: one copy may be lost in a missed period
         for dt in (silence, silence - 4 * period_frames):
@@ -162,6 +193,63 @@ def _port_latency(stream, port, mode) -> tuple[int, int]:
     return int(rng[0]), int(rng[1])
 
 
+def _load_run(paths):
+    """(what the sender wrote, the recording, the recorder's metadata) of one run."""
+    with open(paths["sent"]) as f:
+        sent = json.load(f)
+    with open(paths["rec"][:-4] + ".json") as f:
+        rec_meta = json.load(f)
+    return sent, np.load(paths["rec"]), rec_meta
+
+
+def _analyse(events, onsets, sent, rec, gaps, period_frames, fs, search_periods=SEARCH_PERIODS):
+    """Per measured note: (in-graph latency frames, note offset in its period); and the
+    skipped notes by reason. ``gaps``: periods our callback missed, [(frame, lost)]
+    (empty when unknown: play in another process)."""
+    audio, clock, own = rec[:, 0], rec[:, 1].astype(np.int64), rec[:, 2].astype(np.int64)
+    ok = _trusted(clock, own, period_frames)
+    actual = {}                                    # scheduled frame -> frame written
+    for (t, data), (frame, _) in zip(events, sent["events"]):
+        if data[0] == 0x90:
+            actual[t] = frame
+
+    def in_gap(frame):
+        """Near a period JACK ran without our callback (its MIDI is lost, the audio steps)."""
+        for f, lost in gaps:
+            d = (frame - f + U32 // 2) % U32 - U32 // 2
+            if -(lost + 1) * period_frames <= d < period_frames:
+                return True
+        return False
+
+    search = search_periods * period_frames
+    before = int(SILENCE_BEFORE_S * fs) // 2
+    in_graph, offsets, skipped = [], [], {}
+
+    def skip(reason):
+        skipped[reason] = skipped.get(reason, 0) + 1
+
+    for t, _key in onsets:
+        frame = actual.get(t)
+        hits = (np.flatnonzero(clock == frame % CLOCK_WRAP) if frame is not None
+                else np.zeros(0, dtype=np.int64))
+        if frame is None or frame != (sent["start_frame"] + t) % U32:
+            skip("sender late")                    # written at another frame than scheduled
+        elif in_gap(frame):
+            skip("our callback missed a period")
+        elif hits.size != 1 or hits[0] < before or not ok[hits[0] - before: hits[0] + search].all():
+            skip("recorder late")                  # its timing of these samples is not sure
+        elif np.any(audio[hits[0] - before: hits[0]] != 0.0):
+            skip("not silent before")              # both all-sound-offs lost
+        else:
+            nz = np.flatnonzero(audio[hits[0]: hits[0] + search] != 0.0)
+            if nz.size:
+                in_graph.append(int(nz[0]))
+                offsets.append(t % period_frames)  # the note's frame inside its period
+            else:
+                skip("no onset")                   # the note-on itself was lost
+    return in_graph, offsets, skipped
+
+
 # --- one run --------------------------------------------------------------------------------
 def _measure_one(period_frames: int, sync: bool, workdir: str) -> dict:
     from undertone.engine.model import presets
@@ -225,57 +313,14 @@ def _measure_one(period_frames: int, sync: bool, workdir: str) -> dict:
             else:
                 os.environ[k] = v
 
-    with open(paths["sent"]) as f:
-        sent = json.load(f)
-    with open(paths["rec"][:-4] + ".json") as f:
-        rec_meta = json.load(f)
-    rec = np.load(paths["rec"])
-    audio, clock, own = rec[:, 0], rec[:, 1].astype(np.int64), rec[:, 2].astype(np.int64)
-    ok = _trusted(clock, own, period_frames)
-    actual = {}                                    # scheduled frame -> frame written
-    for (t, data), (frame, _) in zip(events, sent["events"]):
-        if data[0] == 0x90:
-            actual[t] = frame
-
-    def in_gap(frame):
-        """Near a period JACK ran without our callback (its MIDI is lost, the audio steps)."""
-        for f, lost in gaps:
-            d = (frame - f + U32 // 2) % U32 - U32 // 2
-            if -(lost + 1) * period_frames <= d < period_frames:
-                return True
-        return False
-
-    search = SEARCH_PERIODS * period_frames
-    before = int(SILENCE_BEFORE_S * fs) // 2
-    in_graph, offsets, skipped = [], [], {}
-
-    def skip(reason):
-        skipped[reason] = skipped.get(reason, 0) + 1
-
-    for t, _key in onsets:
-        frame = actual.get(t)
-        hits = (np.flatnonzero(clock == frame % CLOCK_WRAP) if frame is not None
-                else np.zeros(0, dtype=np.int64))
-        if frame is None or frame != (sent["start_frame"] + t) % U32:
-            skip("sender late")                    # written at another frame than scheduled
-        elif in_gap(frame):
-            skip("our callback missed a period")
-        elif hits.size != 1 or hits[0] < before or not ok[hits[0] - before: hits[0] + search].all():
-            skip("recorder late")                  # its timing of these samples is not sure
-        elif np.any(audio[hits[0] - before: hits[0]] != 0.0):
-            skip("not silent before")              # both all-sound-offs lost
-        else:
-            nz = np.flatnonzero(audio[hits[0]: hits[0] + search] != 0.0)
-            if nz.size:
-                in_graph.append(int(nz[0]))
-                offsets.append(t % period_frames)  # the note's frame inside its period
-            else:
-                skip("no onset")                   # the note-on itself was lost
+    sent, rec, rec_meta = _load_run(paths)
+    in_graph, offsets, skipped = _analyse(events, onsets, sent, rec, gaps, period_frames, fs)
     lat = np.array(in_graph, dtype=np.int64)
     med = int(np.median(lat)) if lat.size else None
     total = med + playback[1] + capture[1] if lat.size else None
     period_ms = 1e3 * period_frames / fs
     return {
+        "path": "jack-midi",
         "period_frames": period_frames, "period_ms": round(period_ms, 3),
         "sample_rate_hz": fs, "jack_mode": "sync" if sync else "async",
         "notes_sent": len(onsets), "notes_measured": int(lat.size),
@@ -288,6 +333,8 @@ def _measure_one(period_frames: int, sync: bool, workdir: str) -> dict:
         "midi_capture_latency_frames": list(capture),       # JACK's (min, max) for midi_in
         "total_latency_frames": total,
         "total_latency_ms": round(1e3 * total / fs, 3) if total is not None else None,
+        "spread_frames": int(lat.max() - lat.min()) if lat.size else None,
+        "spread_ms": round(1e3 * int(lat.max() - lat.min()) / fs, 3) if lat.size else None,
         "constant_within_1_frame": bool(lat.size and np.all(np.abs(lat - med) <= 1)),
         "within_one_period_plus_0_5_ms": bool(total is not None
                                               and 1e3 * total / fs <= period_ms + 0.5),
@@ -297,10 +344,173 @@ def _measure_one(period_frames: int, sync: bool, workdir: str) -> dict:
     }
 
 
-def measure(periods=PERIODS_FRAMES, sync_modes=(False, True)) -> list[dict]:
-    """One row per (period, mode): see the module docstring. Raises RuntimeError (one
-    line) when jackd, jack_wait or JACK-Client (for the helper processes) is missing."""
-    for tool in ("jackd", "jack_wait"):
+PLAY_PATHS = {"rtmidi-jack": "jack", "rtmidi-portaudio": "portaudio"}   # path -> --driver
+PATHS = ("jack-midi", *PLAY_PATHS)
+VIRTUAL_PORT = "ut_lat_keys"
+PLAY_CLIENT = "undertone"
+PLAY_SEARCH_PERIODS = 8      # RtMidi's cycle stamp + the ring's one period: more than 4
+PLAY_START_TIMEOUT_S = 120.0  # a cold kernel cache compiles first
+
+
+def _undertone() -> str:
+    exe = shutil.which("undertone", path=os.path.dirname(sys.executable))
+    if exe is None:
+        raise RuntimeError(f"no 'undertone' command beside {sys.executable} "
+                           "(pip install -e .)")
+    return exe
+
+
+def _jack_lsp(env, *flags) -> str:
+    r = subprocess.run(["jack_lsp", *flags], env=env, capture_output=True, text=True,
+                       timeout=10)
+    return r.stdout
+
+
+def _lsp_latency(env, port: str, kind: str) -> tuple[int, int]:
+    """(min, max) of ``port``'s "port KIND latency = [ a b ]" line of ``jack_lsp -l``."""
+    lines = _jack_lsp(env, "-l", port).splitlines()
+    for line in lines:
+        line = line.strip()
+        if line.startswith(f"port {kind} latency = ["):
+            a, b = line.split("[", 1)[1].split("]", 1)[0].split()
+            return int(a), int(b)
+    raise RuntimeError(f"jack_lsp -l {port}: no {kind} latency ({' | '.join(lines)[-200:]})")
+
+
+def _stats_cells(lat):
+    lat = np.asarray(lat, dtype=np.int64)
+    if not lat.size:
+        return None
+    return {"min": int(lat.min()), "median": int(np.median(lat)), "max": int(lat.max())}
+
+
+def _measure_play(path: str, period_frames: int, sync: bool, workdir: str) -> dict:
+    """One rtmidi row: ``undertone play --driver D --virtual-midi`` in its own process on
+    its own server; notes at spread offsets and notes at period starts, one run."""
+    fs = SAMPLE_RATE_HZ
+    driver = PLAY_PATHS[path]
+    server = f"undertone-lat-{path}-{period_frames}" + ("-sync" if sync else "")
+    env = _env(server)
+    tag = f"{path}-{period_frames}-{'sync' if sync else 'async'}"
+    paths = {k: os.path.join(workdir, f"{k}-{tag}{ext}") for k, ext in
+             (("jackd", ".log"), ("schedule", ".json"), ("sent", ".json"), ("rec", ".npy"),
+              ("stats", ".json"))}
+    spread = _spread_offsets(period_frames)
+    offsets = spread + [0] * NOTES                 # spread notes, then period-start notes
+    events, onsets = _schedule(period_frames, fs, offsets)
+    with open(paths["schedule"], "w") as f:
+        json.dump({"events": events}, f)
+    lead_frames = _align(LEAD_S * fs, period_frames)
+    argv = [_undertone(), "play", "--driver", driver, "--client-name", PLAY_CLIENT,
+            "--preset", "violin", "--virtual-midi", VIRTUAL_PORT, "--stats", paths["stats"]]
+    if driver == "portaudio":
+        argv += ["--host-api", "JACK", "--block-size", str(period_frames),
+                 "--sample-rate", str(fs)]
+    jackd = play = recorder = sender = None
+    try:
+        jackd = _start_server(period_frames, sync, env, paths["jackd"])
+        play = subprocess.Popen(argv, cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        first = play.stdout.readline()          # "playing ..." once the audio runs
+        if not first.startswith("playing"):
+            _stop(play)
+            raise RuntimeError(f"undertone play --driver {driver} did not start: "
+                               f"{first.strip()} {play.stderr.read()[-300:]}")
+        deadline = time.monotonic() + SERVER_TIMEOUT_S
+        while True:
+            ports = _jack_lsp(env).splitlines()
+            midi = [p for p in ports if p.endswith(f":{VIRTUAL_PORT}")]
+            outs = sorted(p for p in ports if p.startswith(f"{PLAY_CLIENT}:out"))
+            if len(midi) == 1 and outs:
+                break
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"no {VIRTUAL_PORT} / {PLAY_CLIENT}:out* port: {ports}")
+            time.sleep(0.2)
+        recorder = _start_tool([os.path.join(TOOLS, "recorder.py"), paths["rec"],
+                                "--from", outs[0], "--name", "ut_recorder", "--max-s", "60"],
+                               env)
+        sender = _start_tool([os.path.join(TOOLS, "sender.py"), paths["schedule"],
+                              paths["sent"], "--to", midi[0],
+                              "--clock-to", "ut_recorder:clock",
+                              "--lead-s", repr((lead_frames + 0.5) / fs)], env)
+        time.sleep(0.3)                 # JACK recomputes latencies after connections
+        playback = _lsp_latency(env, outs[0], "playback")
+        capture = _lsp_latency(env, midi[0], "capture")
+        out, err = sender.communicate(timeout=120)
+        if sender.returncode != 0 or "done" not in out:
+            raise RuntimeError(f"sender failed: {err[-300:]}")
+        time.sleep(0.3)
+        out, err = recorder.communicate("stop\n", timeout=60)
+        if recorder.returncode != 0:
+            raise RuntimeError(f"recorder failed: {err[-300:]}")
+        play.send_signal(signal.SIGINT)
+        out, err = play.communicate(timeout=30)
+        if play.returncode != 0:
+            raise RuntimeError(f"undertone play exited with {play.returncode}: {err[-300:]}")
+        with open(paths["stats"]) as f:
+            stats = json.load(f)
+    finally:
+        for p in (sender, recorder, play):
+            _stop(p)
+        _stop(jackd)
+
+    sent, rec, rec_meta = _load_run(paths)
+    period_ms = 1e3 * period_frames / fs
+    groups = {}
+    for name, lo, hi in (("spread", 0, NOTES), ("period_start", NOTES, 2 * NOTES)):
+        lat, offs, skipped = _analyse(events, onsets[lo:hi], sent, rec, [], period_frames,
+                                      fs, PLAY_SEARCH_PERIODS)
+        groups[name] = (np.array(lat, dtype=np.int64), offs, skipped)
+    lat, offs, skipped = groups["spread"]
+    lat0, _, skipped0 = groups["period_start"]
+    med = int(np.median(lat)) if lat.size else None
+    total = med + playback[1] + capture[1] if lat.size else None
+    spread_frames = int(lat.max() - lat.min()) if lat.size else None
+    spread0 = int(lat0.max() - lat0.min()) if lat0.size else None
+    return {
+        "path": path,
+        "period_frames": period_frames, "period_ms": round(period_ms, 3),
+        "sample_rate_hz": fs, "jack_mode": "sync" if sync else "async",
+        "driver": driver,
+        "notes_sent": NOTES, "notes_measured": int(lat.size),
+        "notes_skipped": sum(skipped.values()), "skipped_reasons": skipped,
+        "in_graph_frames": _stats_cells(lat),
+        "in_graph_frames_all": lat.tolist(),
+        "note_offsets_in_period_frames": offs,
+        "spread_frames": spread_frames,
+        "spread_ms": round(1e3 * spread_frames / fs, 3) if spread_frames is not None else None,
+        "period_start_notes_sent": NOTES, "period_start_notes_measured": int(lat0.size),
+        "period_start_skipped_reasons": skipped0,
+        "period_start_frames": _stats_cells(lat0),
+        "period_start_frames_all": lat0.tolist(),
+        "period_start_spread_frames": spread0,
+        "period_start_spread_ms": round(1e3 * spread0 / fs, 3) if spread0 is not None else None,
+        "playback_latency_frames": list(playback),        # jack_lsp -l, our out port
+        "midi_capture_latency_frames": list(capture),     # jack_lsp -l, RtMidi's port
+        "total_latency_frames": total,
+        "total_latency_ms": round(1e3 * total / fs, 3) if total is not None else None,
+        "constant_within_1_frame": bool(lat.size and np.all(np.abs(lat - med) <= 1)),
+        "within_one_period_plus_0_5_ms": bool(total is not None
+                                              and 1e3 * total / fs <= period_ms + 0.5),
+        "our_missed_periods": stats.get("missed_periods"),
+        "our_xruns": stats.get("xruns"),
+        "midi_ring_messages": stats.get("midi_ring_messages"),
+        "midi_ring_dropped": stats.get("midi_ring_dropped"),
+        "output_latency_s": stats.get("output_latency_s"),   # PortAudio's own figure
+        "sender_late_events": sent["late"],
+        "recorder_irregular_steps": rec_meta["irregular_steps"],
+    }
+
+
+def measure(periods=PERIODS_FRAMES, sync_modes=(False, True), paths=PATHS) -> list[dict]:
+    """One row per (path, period, mode): see the module docstring. Raises RuntimeError
+    (one line) when jackd, jack_wait, jack_lsp or JACK-Client (for the helper
+    processes) is missing, or a path is unknown."""
+    unknown = set(paths) - set(PATHS)
+    if unknown:
+        raise RuntimeError(f"unknown path(s) {', '.join(sorted(unknown))}; "
+                           f"paths: {', '.join(PATHS)}")
+    for tool in ("jackd", "jack_wait") + (("jack_lsp",) if set(paths) & set(PLAY_PATHS) else ()):
         if shutil.which(tool) is None:
             raise RuntimeError(f"benchmarks/latency.py needs {tool} "
                                "(Debian: apt-get install jackd2)")
@@ -308,16 +518,29 @@ def measure(periods=PERIODS_FRAMES, sync_modes=(False, True)) -> list[dict]:
         raise RuntimeError("benchmarks/latency.py needs JACK-Client (pip install JACK-Client)")
     rows = []
     with tempfile.TemporaryDirectory(prefix="undertone-latency-") as workdir:
-        for period_frames in periods:
-            for sync in sync_modes:
-                rows.append(_measure_one(int(period_frames), bool(sync), workdir))
+        for path in PATHS:                         # in this order, whatever order was asked
+            if path not in paths:
+                continue
+            for period_frames in periods:
+                for sync in sync_modes:
+                    if path == "jack-midi":
+                        rows.append(_measure_one(int(period_frames), bool(sync), workdir))
+                    else:
+                        rows.append(_measure_play(path, int(period_frames), bool(sync),
+                                                  workdir))
     return rows
 
 
 # --- output ---------------------------------------------------------------------------------
-COLUMNS = ("period (frames)", "period (ms)", "JACK mode", "notes", "in-graph frames min/med/max",
+COLUMNS = ("path", "period (frames)", "period (ms)", "JACK mode", "notes",
+           "in-graph frames min/med/max (med ms)", "spread frames (ms)",
+           "period-start notes: frames min/med/max, spread (ms)",
            "playback latency max (frames)", "MIDI capture latency max (frames)", "total (frames)",
            "total (ms)", "constant ±1 frame", "≤ 1 period + 0.5 ms")
+
+
+def _minmedmax(g) -> str:
+    return f"{g['min']}/{g['median']}/{g['max']}" if g else "-"
 
 
 def _cells(r: dict) -> list[str]:
@@ -325,10 +548,21 @@ def _cells(r: dict) -> list[str]:
     notes = f"{r['notes_measured']}/{r['notes_sent']}"
     if r["notes_skipped"]:
         notes += " (" + ", ".join(f"{n} {k}" for k, n in r["skipped_reasons"].items()) + ")"
-    return [str(r["period_frames"]), f"{r['period_ms']:.3f}", r["jack_mode"], notes,
-            f"{g['min']}/{g['median']}/{g['max']}" if g else "-",
+    spread = g["max"] - g["min"] if g else None
+    ps = r.get("period_start_frames")
+    if ps:
+        ps_cell = (f"{_minmedmax(ps)}, {ps['max'] - ps['min']} "
+                   f"({1e3 * (ps['max'] - ps['min']) / r['sample_rate_hz']:.3f})")
+        if r["period_start_notes_measured"] < r["period_start_notes_sent"]:
+            ps_cell += f" [{r['period_start_notes_measured']}/{r['period_start_notes_sent']}]"
+    else:
+        ps_cell = "-"
+    return [r.get("path", "jack-midi"), str(r["period_frames"]), f"{r['period_ms']:.3f}",
+            r["jack_mode"], notes,
+            f"{_minmedmax(g)} ({1e3 * g['median'] / r['sample_rate_hz']:.3f})" if g else "-",
+            f"{spread} ({1e3 * spread / r['sample_rate_hz']:.3f})" if g else "-", ps_cell,
             str(r["playback_latency_frames"][1]), str(r["midi_capture_latency_frames"][1]),
-            str(r["total_latency_frames"]),
+            str(r["total_latency_frames"]) if r["total_latency_frames"] is not None else "-",
             f"{r['total_latency_ms']:.3f}" if r["total_latency_ms"] is not None else "-",
             "yes" if r["constant_within_1_frame"] else "no",
             "yes" if r["within_one_period_plus_0_5_ms"] else "no"]
@@ -345,7 +579,17 @@ def markdown(rows) -> str:
               "sample, total = median in-graph + the playback latency JACK reports for "
               "`undertone:out_1` (the maximum of its range: the path to the DAC; the minimum, "
               "0, is the recorder's) + the capture latency of `undertone:midi_in` (0 from a "
-              "software source; a hardware MIDI bridge adds its own).", ""]
+              "software source; a hardware MIDI bridge adds its own).",
+              "",
+              "Paths: `jack-midi` = JACK MIDI into `--driver jack` (the sender writes to "
+              "`undertone:midi_in`); `rtmidi-jack` and `rtmidi-portaudio` = `undertone play "
+              "--virtual-midi` (rtmidi's JACK API) on `--driver jack` and on `--driver "
+              "portaudio --host-api JACK --block-size P`, the sender writing to RtMidi's "
+              "virtual port. RtMidi's JACK backend stamps every message of a JACK cycle with "
+              "one time (the frame inside the cycle is dropped), so for notes at offsets "
+              "spread over the period the latency spreads by up to one period (\"spread\"); "
+              "16 more notes sent at period starts show what the MIDI ring adds on top "
+              "(\"period-start notes\"). Spread = max - min over the notes measured.", ""]
     return "\n".join(lines)
 
 
@@ -372,13 +616,18 @@ def main(argv=None) -> int:
                     help="JACK periods in frames, comma-separated (default 64,128,256)")
     ap.add_argument("--modes", default="async,sync",
                     help="JACK2 modes: async (default jackd), sync (jackd -S), or both")
+    ap.add_argument("--paths", default=",".join(PATHS),
+                    help="MIDI paths, comma-separated (default all: " + ",".join(PATHS) + ")")
     args = ap.parse_args(argv)
+    paths = tuple(p.strip() for p in args.paths.split(",") if p.strip())
+    if not paths or not set(paths) <= set(PATHS):
+        ap.error(f"--paths takes some of {','.join(PATHS)}")
     periods = tuple(int(p) for p in args.periods.split(","))
     modes = tuple(m.strip() for m in args.modes.split(","))
     if not set(modes) <= {"async", "sync"}:
         ap.error("--modes takes async, sync or async,sync")
     try:
-        rows = measure(periods, tuple(m == "sync" for m in modes))
+        rows = measure(periods, tuple(m == "sync" for m in modes), paths)
     except RuntimeError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -14,7 +14,9 @@ shows. Without ``--driver``: jack when a JACK server answers, else portaudio.
 
 Ctrl-C fades out and closes within a second. A vanished audio device (the JACK
 server gone, the PortAudio stream stopped or silent) ends ``play`` with one
-line and exit status 2.
+line and exit status 2. A vanished MIDI input (``--midi-in``: its owner gone)
+does not: ``play`` says so in one line on stderr and keeps playing, and --stats
+has ``"midi_port_lost": true``.
 
 Fail fast, say it once: every device the command needs (the JACK server, the
 MIDI backend and port, the PortAudio output) is checked before anything compiles
@@ -28,6 +30,7 @@ import dataclasses
 import json
 import logging
 import signal
+import sys
 import threading
 import time
 from pathlib import Path
@@ -163,6 +166,37 @@ def preflight(args, *, jack=None) -> Devices:
     return found
 
 
+def _midi_lost(message: str) -> None:
+    """One line on stderr when the MIDI input vanishes (play keeps playing)."""
+    print(f"undertone play: warning: {message}", file=sys.stderr, flush=True)
+
+
+class _JackMidiWatch:
+    """[main-thread] Is the JACK MIDI source ``--midi-in`` connected to still there?
+    Looked up at most once a second (jack_port_by_name), from play's wait loop."""
+
+    def __init__(self, stream, source: str):
+        self.stream, self.source = stream, source
+        self.t0 = self.next = time.monotonic()
+        self.lost_after_s = None
+
+    def alive(self) -> bool:
+        now = time.monotonic()
+        if self.lost_after_s is None and now >= self.next:
+            self.next = now + 1.0
+            s = self.stream
+            if not s._jack.jack_port_by_name(s._client, self.source.encode()):
+                self.lost_after_s = now - self.t0
+                _midi_lost(f"JACK MIDI port {self.source!r} went away after "
+                           f"{self.lost_after_s:.1f} s; audio continues without it")
+        return True
+
+    def port_stats(self) -> dict:
+        lost = self.lost_after_s is not None
+        return {"midi_port": self.source, "midi_port_lost": lost,
+                "midi_port_lost_after_s": self.lost_after_s}
+
+
 def _play_jack(args, devices, engine, stop) -> dict:
     from ..engine.adapters.jack_rt import JackStream
     from ..engine.adapters.midi_ring import RtMidiRingInput
@@ -173,25 +207,28 @@ def _play_jack(args, devices, engine, stop) -> dict:
     try:
         if devices.midi is not None:         # opened before the audio starts
             forwarder = RtMidiRingInput(devices.midi, args.midi_in, args.virtual_midi,
-                                        stream.state)
+                                        stream.state, on_lost=_midi_lost)
         stream.start()
         source = devices.jack.midi_source
         if source is not None and stream.connect(source, stream.midi_port_name):
             raise DeviceError(f"cannot connect JACK MIDI port {source} to "
                               f"{stream.midi_port_name}")
+        watch = _JackMidiWatch(stream, source) if source is not None else None
         if forwarder:
             forwarder.start()
         print(f"playing {engine.instrument.name} on JACK as {stream.client_name} "
               f"({stream.sample_rate} Hz, {stream.buffer_size} frames); MIDI in: "
               f"{stream.midi_port_name}; Ctrl-C stops", flush=True)
         from ..engine.adapters.jack_rt import C_SHUTDOWN
-        seconds = _wait_alive(lambda: not stream.state.ctr[C_SHUTDOWN], stop, args.duration)
+        seconds = _wait_alive(lambda: not stream.state.ctr[C_SHUTDOWN]
+                              and (watch is None or watch.alive()), stop, args.duration)
     finally:
         if forwarder:
             forwarder.stop()
         stream.stop()
     stats = stream.stats()
     stats["seconds"] = seconds
+    stats.update(_midi_port_stats(forwarder or watch))
     if stats.get("server_shutdown"):
         stats["device_lost"] = True
         stats["device_lost_message"] = (f"the JACK server went away after {seconds:.1f} s "
@@ -201,6 +238,14 @@ def _play_jack(args, devices, engine, stop) -> dict:
     stats["stopped_cleanly"] = bool(stream.state.ctr[C_STOP_STAGE] >= 2
                                     or stats.get("server_shutdown"))
     return stats
+
+
+def _midi_port_stats(source) -> dict:
+    """The --stats fields of MIDI port loss (``source``: the rtmidi forwarder or the
+    JACK MIDI watch; None without a named MIDI input)."""
+    if source is None:
+        return {"midi_port": None, "midi_port_lost": False, "midi_port_lost_after_s": None}
+    return source.port_stats()
 
 
 def mido_backend():
@@ -235,7 +280,7 @@ def _play_portaudio(args, devices, engine, stop) -> dict:
     try:
         if devices.midi is not None:         # opened before the audio starts
             forwarder = RtMidiRingInput(devices.midi, args.midi_in, args.virtual_midi,
-                                        stream.state)
+                                        stream.state, on_lost=_midi_lost)
         stream.start()
         if forwarder:
             forwarder.start()
@@ -251,6 +296,7 @@ def _play_portaudio(args, devices, engine, stop) -> dict:
         stream.stop()
     stats = stream.stats()
     stats["seconds"] = seconds
+    stats.update(_midi_port_stats(forwarder))
     from ..engine.adapters.jack_rt import C_STOP_STAGE
     stats["stopped_cleanly"] = bool(stream.state.ctr[C_STOP_STAGE] >= 2)
     if lost:

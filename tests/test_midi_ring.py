@@ -254,3 +254,164 @@ def test_live_rtmidi_notes_keep_a_constant_latency_portaudio(tmp_path):
 
 def test_live_rtmidi_notes_keep_a_constant_latency_jack(tmp_path):
     _live_run("jack", tmp_path)
+
+
+# --- live: the MIDI input's owner goes away; play keeps playing and says so -------------------
+# The owner: a JACK client with one MIDI output (what a USB keyboard's bridge, or another
+# program, looks like to play). With --driver portaudio, --midi-in reaches it through
+# rtmidi's JACK API (the ring's MIDI thread watches the port list); with --driver jack it
+# is a JACK MIDI connection (play's wait loop watches it). Both: once a second at most.
+# The owner clears its buffer every cycle, as a MIDI source does (a python-jack client
+# without a process callback stalls every client downstream of it: measured here).
+OWNER = """
+import sys, jack
+c = jack.Client(sys.argv[1], no_start_server=True)
+port = c.midi_outports.register("keys")
+c.set_process_callback(lambda frames: port.clear_buffer())
+with c:
+    print("ready", flush=True)
+    sys.stdin.readline()
+"""
+LOSS_DURATION_S = 6.0
+LOSS_KILL_AT_S = 1.5
+
+
+def _port_loss_run(driver, tmp_path):
+    import json
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from console import UNDERTONE
+    from rt_tools.jackd import jack_env, server_running
+    from test_portaudio_rt import _unavailable
+
+    if not server_running():
+        _unavailable("no JACK server running (scripts/test.sh starts one)")
+    try:
+        import jack  # noqa: F401  (the owner)
+        import rtmidi
+    except ImportError as exc:
+        _unavailable(f"{exc.name} is not installed")
+    if driver == "portaudio" and rtmidi.API_UNIX_JACK not in rtmidi.get_compiled_api():
+        _unavailable("python-rtmidi has no JACK API")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = {**jack_env(), "PYTHONPATH": root}
+    owner_name = f"ut_owner_{driver}"
+    port = f"{owner_name}:keys"
+    stats = tmp_path / "stats.json"
+    owner = subprocess.Popen([sys.executable, "-c", OWNER, owner_name], stdin=subprocess.PIPE,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    play = None
+    try:
+        assert owner.stdout.readline().strip() == "ready", owner.stderr.read()
+        play = subprocess.Popen([UNDERTONE, "play", "--driver", driver, "--client-name",
+                                 f"ut_loss_{driver}", "--midi-in", port, "--duration",
+                                 str(LOSS_DURATION_S), "--stats", str(stats)], cwd=root,
+                                env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True)
+        first = play.stdout.readline()
+        assert first.startswith("playing"), (first, play.stderr.read() if play.poll() else "")
+        time.sleep(LOSS_KILL_AT_S)
+        # The owner is killed and its port vanishes. SIGINT: Python unwinds and the client
+        # closes (as when a program quits or a USB bridge drops a device). A SIGKILLed
+        # client instead stays in the graph until jackd times it out: the whole server
+        # (every client, play's too) misses cycles meanwhile -- not what is tested here.
+        owner.send_signal(signal.SIGINT)
+        owner.wait(timeout=10)
+        time.sleep(0.5)
+        assert play.poll() is None                   # still playing
+        out, err = play.communicate(timeout=LOSS_DURATION_S + 20)
+    finally:
+        for p in (play, owner):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.wait(timeout=10)
+    lines = [ln for ln in err.splitlines() if port in ln]
+    print(f"\n[port loss] {driver}: {lines}")
+    assert play.returncode == 0, err
+    assert len(lines) == 1 and "went away" in lines[0], err
+    assert out.startswith("played"), out
+    data = json.loads(stats.read_text())
+    assert data["midi_port"] == port
+    assert data["midi_port_lost"] is True
+    # reported within about a second of the kill (the port list is read once a second)
+    assert LOSS_KILL_AT_S - 0.5 <= data["midi_port_lost_after_s"] <= LOSS_KILL_AT_S + 3.0, data
+    assert data["seconds"] >= LOSS_DURATION_S - 0.5          # played to the end
+    expect = data["seconds"] * data["sample_rate"] / data["buffer_size"]
+    assert data["callbacks"] >= 0.9 * expect, data           # the audio kept running
+
+
+def test_live_midi_port_loss_keeps_playing_portaudio(tmp_path):
+    _port_loss_run("portaudio", tmp_path)
+
+
+def test_live_midi_port_loss_keeps_playing_jack(tmp_path):
+    _port_loss_run("jack", tmp_path)
+
+
+def test_port_loss_is_seen_once_a_second_at_most_and_reported_once(monkeypatch):
+    """Offline, with a stand-in for python-rtmidi: the MIDI thread reads the port list at
+    most every PORT_CHECK_S, reports a vanished port once (on_lost) and keeps running."""
+    import sys
+    import types
+
+    ports = ["keys:out"]
+    calls = []
+
+    class FakeIn:
+        def __init__(self, api, name):
+            pass
+
+        def ignore_types(self, **kw):
+            pass
+
+        def get_ports(self):
+            calls.append(time.monotonic())
+            return list(ports)
+
+        def open_port(self, i):
+            pass
+
+        def open_virtual_port(self, name):
+            pass
+
+        def get_message(self):
+            return None
+
+        def close_port(self):
+            pass
+
+    monkeypatch.setitem(sys.modules, "rtmidi", types.SimpleNamespace(
+        MidiIn=FakeIn, API_UNSPECIFIED=0, API_UNIX_JACK=3))
+    monkeypatch.setattr(MR, "PORT_CHECK_S", 0.05)
+    backend = types.SimpleNamespace(api="UNIX_JACK")
+    lines = []
+    inp = MR.RtMidiRingInput(backend, "keys:out", None, None, on_lost=lines.append)
+    calls.clear()                                   # the open's own look-up
+    t0 = time.monotonic()
+    inp.start()
+    try:
+        time.sleep(0.3)
+        assert not inp.lost and not lines
+        ports.clear()                               # the owner is gone
+        time.sleep(0.3)
+        assert inp.lost and len(lines) == 1, lines
+        assert "'keys:out'" in lines[0] and "went away" in lines[0]
+        n = len(calls)
+        time.sleep(0.2)
+        assert len(calls) == n                      # no more look-ups once lost
+        assert inp._thread.is_alive()               # still forwarding (nothing, here)
+        assert len(calls) <= (time.monotonic() - t0) / MR.PORT_CHECK_S + 1
+        st = inp.port_stats()
+        assert st["midi_port"] == "keys:out" and st["midi_port_lost"] is True
+        assert 0.2 <= st["midi_port_lost_after_s"] <= 0.5
+    finally:
+        inp.stop()
+    virtual = MR.RtMidiRingInput(backend, None, "ut_keys", None, on_lost=lines.append)
+    calls.clear()
+    virtual.start()
+    time.sleep(0.2)
+    virtual.stop()
+    assert not calls and not virtual.port_stats()["midi_port_lost"]   # nothing to lose

@@ -19,6 +19,14 @@ Ring full: a note-less message is dropped and counted (``C_MR_FULL``); a note
 message (note on/off, sustain, sostenuto, channel mode) waits until there is room:
 no note-off is ever lost.
 
+Port loss: an input opened by name (``--midi-in``) can vanish with its owner (a
+keyboard unplugged, the program that owned the JACK port gone). RtMidi does not
+say so (its own port just stays unconnected), so the thread looks for the name
+in the port list at most once a second (PORT_CHECK_S; never on the audio thread)
+and, the first time it is missing (or reading the input fails), sets ``lost``
+and ``lost_after_s`` and calls ``on_lost`` with one line. The audio keeps
+playing; what the ring holds still sounds (note-offs included).
+
 [main-thread] open/start/stop; the polling loop is [MIDI-thread].
 """
 
@@ -38,6 +46,7 @@ log = logging.getLogger(__name__)
 
 POLL_S = 0.0003          # idle poll interval
 STALE_MAX = 100_000      # messages dropped at most when the thread starts
+PORT_CHECK_S = 1.0       # the port list is read at most this often (port loss)
 KEEP_STATUS = (0x80, 0x90)
 KEEP_CC = (64, 66)
 
@@ -81,10 +90,11 @@ class RtMidiRingInput:
     """An rtmidi input port feeding a callback's MIDI ring from its own thread.
 
     ``rtmidi``: a preflight.RtMidi (the API that works); ``port`` an input name, or
-    ``virtual`` the name of a virtual input to open.
+    ``virtual`` the name of a virtual input to open. ``on_lost(message)``: called
+    once, from the MIDI thread, when the named input vanishes (one line).
     """
 
-    def __init__(self, rtmidi, port, virtual, state: J.CallbackState):
+    def __init__(self, rtmidi, port, virtual, state: J.CallbackState, *, on_lost=None):
         """[main-thread, before the audio starts] Open the input."""
         import rtmidi as rt
 
@@ -109,6 +119,13 @@ class RtMidiRingInput:
             raise DeviceError(f"cannot open MIDI input {name!r} ({rtmidi.api}): {text}") from None
         self.writer = RingWriter(state)
         self.count = 0
+        self.api = rtmidi.api
+        self.port = None if virtual else port      # a virtual port cannot vanish
+        self.on_lost = on_lost
+        self.lost = False                          # set once, by the MIDI thread
+        self.lost_after_s = None
+        self.lost_message = None
+        self._t0 = time.monotonic()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="midi-ring", daemon=True)
 
@@ -118,19 +135,50 @@ class RtMidiRingInput:
         for _ in range(STALE_MAX):
             if self.midi_in.get_message() is None:
                 break
+        self._t0 = time.monotonic()
         self._thread.start()
+
+    def _port_gone(self) -> bool:
+        """[MIDI-thread] True when the named input is no longer in the port list (a
+        failing list read counts as present: only a missing name is a loss)."""
+        try:
+            with N.quiet_stderr():
+                names = self.midi_in.get_ports()
+        except Exception:
+            return False
+        return self.port not in names
+
+    def _report_lost(self, why: str) -> None:
+        """[MIDI-thread] Once: the flag, the time, and one line through ``on_lost``."""
+        if self.lost:
+            return
+        self.lost_after_s = time.monotonic() - self._t0
+        self.lost_message = (f"MIDI input {self.port or 'port'!r} ({self.api}) {why} after "
+                             f"{self.lost_after_s:.1f} s; audio continues without it")
+        self.lost = True
+        if self.on_lost is not None:
+            try:
+                self.on_lost(self.lost_message)
+            except Exception:
+                log.exception("on_lost failed")
+        else:
+            log.warning("%s", self.lost_message)
 
     def _run(self) -> None:
         anchor = None            # CLOCK_MONOTONIC ns of RtMidi's time 0
         since = 0                # RtMidi's time of the latest message, ns
-        warned = False
+        next_check = time.monotonic() + PORT_CHECK_S
         while not self._stop.is_set():
+            if self.port is not None and not self.lost:
+                now_s = time.monotonic()
+                if now_s >= next_check:
+                    next_check = now_s + PORT_CHECK_S
+                    if self._port_gone():
+                        self._report_lost("went away")
             try:
                 got = self.midi_in.get_message()
             except Exception as exc:          # the port went away: keep the audio running
-                if not warned:
-                    log.warning("MIDI input lost (%s); audio continues", exc)
-                    warned = True
+                self._report_lost(f"failed ({' '.join(str(exc).split()) or type(exc).__name__})")
                 self._stop.wait(0.5)
                 continue
             if got is None:
@@ -143,6 +191,13 @@ class RtMidiRingInput:
                 anchor = now - since
             self.writer.push(data, anchor + since, stop=self._stop)
             self.count += 1
+
+    def port_stats(self) -> dict:
+        """[main-thread] The --stats fields of port loss (one read of what the MIDI
+        thread set; ``lost`` is written last)."""
+        lost = self.lost
+        return {"midi_port": self.port, "midi_port_lost": lost,
+                "midi_port_lost_after_s": self.lost_after_s if lost else None}
 
     def stop(self) -> None:
         self._stop.set()
