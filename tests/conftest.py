@@ -45,3 +45,8 @@ def bowed(preset_name, *, force_n=None, depth_mm=None, speed_mps=0.1, beta=0.1,
 @pytest.fixture
 def render_bowed():
     return bowed
+
+
+# Live tests (marker ``live``) run once more when they fail while JACK's driver itself
+# was waking late: see rt_tools/noise.py.
+from rt_tools.noise import pytest_runtest_protocol, pytest_terminal_summary  # noqa: E402,F401

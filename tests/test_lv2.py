@@ -1082,6 +1082,7 @@ def _pitch_report(audio, fs):
     return out
 
 
+@pytest.mark.live
 def test_jalv_live_pitch_and_xruns(build, jack_server, tmp_path):
     """jalv runs the plugin under JACK; jack_midiseq plays, jack_rec records, 20 s beside
     jack_simple_client: every note at pitch, xruns within the JACK test's margin."""
@@ -1130,6 +1131,7 @@ def _sustained(audio, fs):
     return out
 
 
+@pytest.mark.live
 def test_jalv_live_loads_a_lilv_state_and_control_values_STUB(build, jack_server, tmp_path):
     """``jalv -l DIR`` with a state saved by lilv (level by patch:Set, so only the plugin's
     state has it; tuning +100 cents by port): the live recording plays with both; and

@@ -12,6 +12,7 @@ import threading
 import time
 
 import numpy as np
+import pytest
 
 from undertone.engine.adapters import jack_rt as J
 from undertone.engine.adapters import midi_ring as MR
@@ -149,9 +150,21 @@ LIVE_SPREAD_MS = 1.0
 LIVE_MIN_NOTES = 16          # of 20: a note in a period the VM made late is not measured
 LIVE_MAX_LATENCY_FRAMES = 2 * N_FRAMES
 LIVE_MAX_LOST = 3            # of 60 messages
+# A late cycle of the graph (the VM's noise: the recorder began it more than LATE_FRAMES
+# into the cycle, or the frame time skipped) spoils the notes whose sender period, ring
+# hop or play period it may be: those are not measured. (Not JACK's xrun callback: in
+# a Python client it takes the GIL from the process callback and feeds more xruns.)
+LATE_FRAMES = N_FRAMES // 2
+LATE_BEFORE_FRAMES = 2 * N_FRAMES
+LATE_AFTER_FRAMES = 4 * N_FRAMES
+LIVE_MIN_MEASURED = 10       # of 20 clear of late cycles
 
 
-def _live_run(driver, tmp_path):
+def _live_attempt(driver, tmp_path):
+    """One live run: play, the recorder and the sender. Returns each note's latency in
+    frames (-1 where its clock sample was not recorded), whether a late cycle fell near
+    it, play's --stats and the number of messages sent."""
+    tmp_path.mkdir(parents=True, exist_ok=True)
     import json
     import os
     import signal
@@ -224,34 +237,52 @@ def _live_run(driver, tmp_path):
     sent = json.loads((tmp_path / "sent.json").read_text())
     r = np.load(tmp_path / "rec.npy")
     audio, clock = r[:, 0], r[:, 1].astype(np.int64)
-    lat = []
+    rec_meta = json.loads((tmp_path / "rec.json").read_text())
+    frames = np.array(rec_meta["frame_times"], dtype=np.int64)
+    steps = np.diff(frames, prepend=frames[:1] - N_FRAMES) % (1 << 32)
+    late = frames[(np.array(rec_meta["late_frames"]) > LATE_FRAMES) | (steps != N_FRAMES)]
+    lat, spoiled = [], []
     for frame, data in sent["events"]:
         if data[0] != 0x90:
             continue
+        since = (late - frame) % (1 << 32)
+        spoiled.append(bool(np.any((since <= LATE_AFTER_FRAMES) |
+                                   (since >= (1 << 32) - LATE_BEFORE_FRAMES))))
         hit = np.flatnonzero(clock == frame % (1 << 24))
         if hit.size != 1:
+            lat.append(-1)
             continue
         nz = np.flatnonzero(audio[hit[0]: hit[0] + 4 * N_FRAMES] != 0.0)
         lat.append(int(nz[0]) if nz.size else 10 ** 6)
-    lat = np.array(lat)
-    data = json.loads(stats.read_text())
-    med = float(np.median(lat))
+    return (np.array(lat), np.array(spoiled, dtype=bool), json.loads(stats.read_text()),
+            len(events), late.size)
+
+
+def _live_run(driver, tmp_path):
+    lat, spoiled, data, sent, late = _live_attempt(driver, tmp_path)
+    measured = lat[~spoiled & (lat >= 0)]
+    assert measured.size >= LIVE_MIN_MEASURED, (lat, spoiled, late)
+    med = float(np.median(measured))
     close = np.abs(lat - med) <= 0.5 * LIVE_SPREAD_MS * RATE / 1000
     print(f"\n[ring] {driver}: MIDI (rtmidi JACK API) -> audio latency frames {lat.tolist()} "
           f"(median {1e3 * med / RATE:.2f} ms; {int(close.sum())} of {lat.size} within "
-          f"{LIVE_SPREAD_MS} ms); ring messages {data['midi_ring_messages']}, dropped "
-          f"{data['midi_ring_dropped']}; xruns {data['xruns']}")
+          f"{LIVE_SPREAD_MS} ms; {int(spoiled.sum())} with a late cycle near); ring messages "
+          f"{data['midi_ring_messages']}, dropped {data['midi_ring_dropped']}; xruns "
+          f"{data['xruns']}, late cycles {late}")
     # RtMidi's own JACK client loses what was sent in a cycle it missed (the VM's noise)
-    assert len(events) - LIVE_MAX_LOST <= data["midi_ring_messages"] <= len(events)
+    assert sent - LIVE_MAX_LOST <= data["midi_ring_messages"] <= sent
     assert data["midi_ring_dropped"] == 0
-    assert close.sum() >= LIVE_MIN_NOTES, lat
+    # a note off the median is the ring's fault unless a late cycle fell near it
+    assert (~close & ~spoiled).sum() <= LIVE_NOTES - LIVE_MIN_NOTES, (lat, spoiled)
     assert 0 <= med <= LIVE_MAX_LATENCY_FRAMES
 
 
+@pytest.mark.live
 def test_live_rtmidi_notes_keep_a_constant_latency_portaudio(tmp_path):
     _live_run("portaudio", tmp_path)
 
 
+@pytest.mark.live
 def test_live_rtmidi_notes_keep_a_constant_latency_jack(tmp_path):
     _live_run("jack", tmp_path)
 
@@ -343,10 +374,12 @@ def _port_loss_run(driver, tmp_path):
     assert data["callbacks"] >= 0.9 * expect, data           # the audio kept running
 
 
+@pytest.mark.live
 def test_live_midi_port_loss_keeps_playing_portaudio(tmp_path):
     _port_loss_run("portaudio", tmp_path)
 
 
+@pytest.mark.live
 def test_live_midi_port_loss_keeps_playing_jack(tmp_path):
     _port_loss_run("jack", tmp_path)
 

@@ -14,6 +14,9 @@ import time
 import pytest
 from console import UNDERTONE
 
+# every test here meets the live JACK server or its timing: see rt_tools/noise.py
+pytestmark = pytest.mark.live
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TOOLS = os.path.join(ROOT, "tests", "rt_tools")
 STATS_KEYS = {"callbacks", "xruns", "midi_events", "block_us_p50", "block_us_p99",

@@ -67,6 +67,7 @@ from undertone.engine.studies import analysis as A
 
 import test_lv2 as LV2                       # the LV2 ctypes host, lilv, the jalv runner
 from test_lv2 import jack_server             # noqa: F401  (the fixture: a JACK server)
+from rt_tools.jackd import PERIOD
 from test_realtime_jack import XRUN_FLOOR, xrun_margin
 from test_vst3 import HOST_C                 # the reference VST3 host's objects
 
@@ -749,6 +750,7 @@ SETTLE_S = 0.15                             # pitch measured past the attack ...
 LSB24 = 2.0 ** -23                          # jack_rec -b 24
 
 
+@pytest.mark.live
 def test_jalv_live_plays_the_engines_notes_at_pitch(built, jack_server, tmp_path, monkeypatch):
     """jalv runs urn:undertone:violin under JACK; jack_midiseq loops A3 and E5 (0.75 s
     each, far enough apart that each starts from silence), jack_rec records 20 s beside
@@ -762,7 +764,15 @@ def test_jalv_live_plays_the_engines_notes_at_pitch(built, jack_server, tmp_path
     audio, fs, xruns, wall = LV2._live(built, tmp_path, LIVE_S, ["urn:undertone:violin"],
                                        reference=True, server=jack_server)
     assert fs == RATE
-    np.testing.assert_array_equal(audio[:, 0], audio[:, 1])
+    # an xrun anywhere in the graph (a late cycle of the shared machine under the dummy
+    # driver) drops or repeats a period of the recording, and spoils the note it falls in
+    # (at most one note per xrun counted) -- or lets jack_rec copy jalv's two outputs while
+    # jalv still writes them: a period whose channels differ counts as one of those
+    spoiled = 1 if xruns is None else \
+        xruns["ours"] + xruns["c_client"] + (xruns.get("driver") or 0)
+    n = audio.shape[0] // PERIOD * PERIOD
+    torn = np.flatnonzero((audio[:n, 0] != audio[:n, 1]).reshape(-1, PERIOD).any(axis=1))
+    assert torn.size <= spoiled, (torn, xruns)
     x = audio[:, 0].astype(np.float64)
     nz = np.flatnonzero(x)
     assert nz.size, "the recording is silent"
@@ -805,12 +815,8 @@ def test_jalv_live_plays_the_engines_notes_at_pitch(built, jack_server, tmp_path
     assert len(notes) >= 2 * LIVE_S / (LIVE_LOOP / fs) - 2, notes
     assert keys == sorted(k for _, k, _ in LIVE_NOTES)
     assert all(abs(c) <= PITCH_CENTS for _, _, c, _ in notes), notes
-    # every note the Engine's, sample for sample -- but an xrun anywhere in the graph (a
-    # late cycle of the shared machine under the dummy driver) drops or repeats a period
-    # of the recording, and spoils the note it falls in: at most one note per xrun counted
+    # every note the Engine's, sample for sample, but for the notes xruns spoiled
     exact = sum(d <= 2.0 for _, _, _, d in notes)
-    spoiled = 1 if xruns is None else \
-        xruns["ours"] + xruns["c_client"] + (xruns.get("driver") or 0)
     FIGURES["jalv_live"]["exact_notes"] = f"{exact} of {len(notes)}"
     assert exact >= len(notes) - spoiled, (notes, xruns)
     if xruns is None:

@@ -55,6 +55,9 @@ from rt_tools.jackd import (PERIOD, SAMPLE_RATE, CReference, JackServer, jack_en
 from test_realtime_jack import (CALLBACK_TOLERANCE, CHORD, VOICES, WINDOW_S, XRUN_FLOOR,
                                 xrun_margin)
 
+# every test here meets the live JACK server or its timing: see rt_tools/noise.py
+pytestmark = pytest.mark.live
+
 REQUIRE_JACK = os.environ.get("UNDERTONE_REQUIRE_JACK", "") not in ("", "0")
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 JACK_HOST_API = "JACK Audio Connection Kit"

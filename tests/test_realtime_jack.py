@@ -52,6 +52,9 @@ from undertone.engine.midi.translator import DEFAULT_MAPPINGS, MidiTranslator
 
 from rt_tools.jackd import SAMPLE_RATE, PERIOD, CReference, JackServer, jack_env
 
+# every test here meets the live JACK server or its timing: see rt_tools/noise.py
+pytestmark = pytest.mark.live
+
 REQUIRE_JACK = os.environ.get("UNDERTONE_REQUIRE_JACK", "") not in ("", "0")
 TOOLS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "rt_tools")
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

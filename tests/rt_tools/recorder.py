@@ -10,7 +10,9 @@ clock, every period in callback order, and this recorder's own frame time of
 each sample, ``(last_frame_time + i) % 2**24``) and OUT.json ({"first_frame":
 JACK frame time of the first recorded period, "sample_rate", "period",
 "periods", "irregular_steps": how often the frame time did not advance by one
-period}).
+period, "frame_times": each period's ``last_frame_time``, "late_frames": how far
+into its cycle this recorder's callback began, in frames; a graph that ran late
+(the VM's noise) shows in these two}).
 
 Why a clock beside the audio: a client can be late for a cycle (JACK logs "was
 not finished": a few times per 20 s on this VM, for C clients too); a late
@@ -52,6 +54,7 @@ def main(argv=None) -> int:
     max_periods = int(args.max_s * client.samplerate / n) + 1
     data = np.zeros((max_periods, n, 3), dtype=np.float32)  # preallocated: the callback
     frames = np.zeros(max_periods, dtype=np.int64)          # only copies into it
+    late = np.zeros(max_periods, dtype=np.int64)
     count = [0]
     ramp = np.arange(n, dtype=np.int64)
 
@@ -59,6 +62,7 @@ def main(argv=None) -> int:
     def process(nframes):
         k = count[0]
         if k < max_periods and nframes == n:
+            late[k] = client.frames_since_cycle_start
             data[k, :, 0] = port.get_array()
             data[k, :, 1] = clock.get_array()
             frames[k] = client.last_frame_time
@@ -74,6 +78,7 @@ def main(argv=None) -> int:
     steps = (np.diff(frames[:k]) % U32) if k > 1 else np.zeros(0, dtype=np.int64)
     meta = {"first_frame": int(frames[0]) if k else 0, "periods": k,
             "irregular_steps": int(np.count_nonzero(steps != n)),
+            "frame_times": frames[:k].tolist(), "late_frames": late[:k].tolist(),
             "sample_rate": client.samplerate, "period": n}
     with open(args.out.rsplit(".", 1)[0] + ".json", "w") as f:
         json.dump(meta, f)
