@@ -630,11 +630,17 @@ def process_block(n, phys, coef, q, ist, fst, ctl, alpha, targets, t_base, t_str
     ntaps = int(phys[P_NFIR])
     nbody = body.shape[0]
     peak = 0.0
+    # The bow's kick along phi is added into the modes by the next sample's pass (one
+    # sweep over the modes per sample, not two): ``pend`` is the kick still owed to
+    # q[parity]. Whatever reads q between samples (the control tick's retune, a
+    # snapshot, the block's end) gets it added first.
+    pend = 0.0
     for i in range(n):
         row = t_base + i * t_stride
         for c in range(N_CTL):
             ctl[c] += alpha[c] * (targets[row, c] - ctl[c])
         if ist[I_COUNTER] % CONTROL_TICK == 0 or ist[I_DIRTY] == 1:
+            pend = add_kick(q, coef, ist[I_PARITY], ist[I_MACT], pend)
             _control_tick(phys, coef, q, ist, fst, ctl, body_state)
         # 2-D indexing, not row views: a view made per sample costs two atomic
         # reference-count updates, which was half the per-sample time.
@@ -644,7 +650,9 @@ def process_block(n, phys, coef, q, ist, fst, ctl, alpha, targets, t_base, t_str
         vf = 0.0
         br = 0.0
         for j in range(mact):
-            t = coef[C_A, j] * q[par, j] - coef[C_B, j] * q[old, j]
+            cur = q[par, j] + pend * coef[C_PHI, j]
+            q[par, j] = cur
+            t = coef[C_A, j] * cur - coef[C_B, j] * q[old, j]
             vf += coef[C_PHI, j] * (t - q[old, j])
             br += coef[C_W, j] * t
             q[old, j] = t
@@ -676,8 +684,7 @@ def process_block(n, phys, coef, q, ist, fst, ctl, alpha, targets, t_base, t_str
         ist[I_STICK] = sticking
         if retro != 0.0:
             apply_retro(q, coef, par, old, mact, retro)
-        for j in range(mact):
-            q[old, j] += kick * coef[C_PHI, j]
+        pend = kick
         ist[I_HPOS] = push_force(hist, ist[I_HPOS], ntaps, inv_z0, kick, retro)
         bridge = br + kick * fst[F_SWPHI] + retro * fst[F_SAWPHI]
         ist[I_PARITY] = 1 - par
@@ -692,6 +699,7 @@ def process_block(n, phys, coef, q, ist, fst, ctl, alpha, targets, t_base, t_str
         if not (abs(bridge) < STATE_LIMIT and abs(yb) < STATE_LIMIT):
             # Never let a broken state reach the output (kernels clamp, never raise).
             clear_state(q, body_state, ist, fst, hist)
+            pend = 0.0
             ist[I_RESETS] += 1
             bridge = 0.0
             yb = 0.0
@@ -713,13 +721,24 @@ def process_block(n, phys, coef, q, ist, fst, ctl, alpha, targets, t_base, t_str
         if snap_every > 0 and ist[I_COUNTER] % snap_every == 0 and ist[I_SNAP] < snap.shape[0]:
             srow = ist[I_SNAP]
             now = ist[I_PARITY]
+            pend = add_kick(q, coef, now, mact, pend)
             for j in range(snap.shape[1]):
                 snap[srow, j] = q[now, j] / coef[C_SCALE, j] if j < mact else 0.0
             snap_len[srow, 0] = fst[F_LVIB]
             snap_len[srow, 1] = fst[F_XB]
             ist[I_SNAP] = srow + 1
         ist[I_COUNTER] += 1
+    add_kick(q, coef, ist[I_PARITY], ist[I_MACT], pend)
     return peak
+
+
+@helper
+def add_kick(q, coef, cur, mact, kick):
+    """The kick (N) owed to q[cur], along phi; returns 0.0 (nothing owed any more)."""
+    if kick != 0.0:
+        for j in range(mact):
+            q[cur, j] += kick * coef[C_PHI, j]
+    return 0.0
 
 
 @helper(fastmath=False)
