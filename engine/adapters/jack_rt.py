@@ -49,7 +49,6 @@ from __future__ import annotations
 
 import ctypes
 import logging
-import time
 
 import numpy as np
 from numba import carray, njit, types
@@ -63,153 +62,16 @@ from ..kernels._flags import KERNEL, helper
 from ..midi.translator import DEFAULT_MAPPINGS
 from ..runtime.voice import BODY_FULL_SCALE_N, BRIDGE_FULL_SCALE_N
 from . import _native as N
+from .callback_stream import CallbackStream
 
 log = logging.getLogger(__name__)
 
 NO_SERVER_MESSAGE = N.NO_SERVER_MESSAGE
 
-MAX_OUTPUTS = 64                 # Engine.activate allows 1..64 channels
-BLOCK_RING = 1 << 16             # block durations kept: ~175 s at 48 kHz / 128
-POST_RING = 1024                 # main -> audio event rows in flight
-MISS_LOG = 256                   # latest irregular frame-time steps kept (frame, periods lost)
-OFFLINE_MIDI = 256               # MIDI messages queued for an offline (warm/test) period
-OFFLINE_MIDI_BYTES = 8
-OFFLINE_BLOCKS = 4               # an offline period may be this many max_blocks long
-MIDI_RING = 1 << 14      # rtmidi messages in flight (a burst of 10 000 in one period fits)
-MIDI_RING_BYTES = 4      # channel messages are at most 3 bytes
-MR_TIME = 0              # mring_t columns: arrival (CLOCK_MONOTONIC ns), byte count
-MR_SIZE = 1
-MR_FIELDS = 2
-MR_ROWS_PER_MSG = 2      # event rows a message may need, for the period's budget
-MR_DRIFT_NS = 2000       # the period clock follows late callbacks by this much per period
-STOP_TIMEOUT_S = 1.0
-STOP_PERIODS = 3                 # periods to wait for the fade before deactivating
-
-# --- counters: int64, each written by one thread only ---------------------------------------
-C_CALLBACKS = 0          # audio: periods processed
-C_XRUNS = 1              # xrun thread: JACK xrun notifications (server-wide)
-C_MIDI_EVENTS = 2        # audio: MIDI messages read from the port
-C_DROPPED = 3            # audio: event rows that did not fit the period's event array
-C_BLOCK_MAX_US = 4       # audio: longest period since start
-C_MISSED = 5             # audio: periods skipped (frame time jumped by more than a period)
-C_LAST_FRAME = 6         # audio: jack_last_frame_time of the latest period
-C_FIRST_FRAME = 7        # audio: ... of the first period
-C_STOP_STAGE = 8         # audio: 0 playing, 1 fading (this period), 2 silent
-C_POST_TAIL = 9          # audio: rows of the post ring consumed
-C_CHUNKED = 10           # audio: periods longer than max_block (processed in chunks)
-C_SHUTDOWN = 11          # shutdown thread: the server went away
-C_STOP_REQ = 12          # main: 1 = fade out and go silent
-C_POST_HEAD = 13         # main: rows of the post ring published
-C_OFFLINE = 14           # main: 1 = an offline period (no JACK calls: warm-up, tests)
-C_OFFLINE_MIDI = 15      # main: MIDI messages queued for the offline period
-C_MISS_EVENTS = 16       # audio: irregular frame-time steps seen (rows written to ``misses``)
-# The MIDI ring (rtmidi input -> the callback; single producer, single consumer):
-C_MR_HEAD = 17           # MIDI thread: messages published
-C_MR_TAIL = 18           # audio: messages consumed (translated, dropped)
-C_MR_DROPPED = 19        # audio: note-less messages dropped (more due than a period holds)
-C_MR_FULL = 20           # MIDI thread: note-less messages dropped, the ring being full
-C_MR_START_NS = 21       # audio: the current period's start on CLOCK_MONOTONIC (smoothed)
-C_MR_DEFERRED = 22       # audio: periods that left note messages for the next one
-C_MR_MESSAGES = 23       # audio: ring messages translated
-N_COUNTERS = 24
-
-# --- the table handed to the callback as its void* --------------------------------------------
-T_FN_PORT_GET_BUFFER = 0
-T_FN_MIDI_EVENT_COUNT = 1
-T_FN_MIDI_EVENT_GET = 2
-T_FN_GET_TIME = 3
-T_FN_LAST_FRAME_TIME = 4
-T_CLIENT = 5
-T_MIDI_PORT = 6          # 0: no MIDI input
-T_N_OUT = 7
-T_MAX_BLOCK = 8
-T_BLOCK_RING = 9
-T_POST_RING = 10
-# Slots 11..15: the clock (block times of the PortAudio callback, the MIDI ring's period
-# clock for both) and the stream's rate.
-T_FN_CLOCK = 11          # clock_gettime's address (0: durations not measured)
-T_CLOCK_ID = 12          # CLOCK_MONOTONIC
-T_RATE_HZ = 13           # the stream's sample rate, frames per second
-T_TIMESPEC = 14          # two words: the audio thread's struct timespec
-T_OUT_PORT = 16          # T_OUT_PORT + c: output port c
-T_ARRAYS = T_OUT_PORT + MAX_OUTPUTS
-DESC = 4                 # per array: address, shape[0], shape[1], shape[2]
-
-# (name, dtype, ndim): every array the callback reaches, in table order
-ARRAYS = (
-    ("ctr", np.int64, 1), ("ring", np.int64, 1), ("misses", np.int64, 2),
-    ("fconst", np.float64, 1),
-    ("out", np.float32, 2), ("events", np.float64, 2), ("chunk", np.float64, 2),
-    ("post", np.float64, 2), ("midi_ev", np.int64, 1),
-    ("omidi_len", np.int64, 2), ("omidi", np.uint8, 2), ("oout", np.float32, 2),
-    ("mring_t", np.int64, 2), ("mring_b", np.uint8, 2),
-    ("tstate", np.int64, 1), ("tfloat", np.float64, 1), ("maps", np.float64, 2),
-    ("order", np.int64, 1), ("phys", np.float64, 2), ("coef", np.float64, 3),
-    ("lanes", np.float64, 2), ("lane_i", np.int64, 2), ("lane_f", np.float64, 2),
-    ("ist", np.int64, 2), ("fst", np.float64, 2),
-    ("ctl", np.float64, 2), ("tgt", np.float64, 2), ("alpha", np.float64, 1),
-    ("body_lanes", np.float64, 2), ("vinfo", np.int64, 2),
-    ("vflt", np.float64, 2), ("vparam", np.float64, 2), ("chparam", np.float64, 2),
-    ("gparam", np.float64, 1), ("eng", np.int64, 1), ("efl", np.float64, 1),
-    ("pmin", np.float64, 1), ("pmax", np.float64, 1), ("mix_body", np.float64, 1),
-    ("mix_bridge", np.float64, 1), ("probe_v", np.float64, 2),
-    ("probe_stick", np.uint8, 2),
-)
-_SLOT = {name: T_ARRAYS + DESC * i for i, (name, _, _) in enumerate(ARRAYS)}
-TABLE_SIZE = T_ARRAYS + DESC * len(ARRAYS)
-# Engine arrays, by the attribute names Engine.activate gives them.
-ENGINE_ARRAYS = tuple(name for name, _, _ in ARRAYS[ARRAYS.index(("order", np.int64, 1)):])
-
-S_CTR = _SLOT["ctr"]
-S_RING = _SLOT["ring"]
-S_MISSES = _SLOT["misses"]
-S_FCONST = _SLOT["fconst"]
-S_OUT = _SLOT["out"]
-S_EVENTS = _SLOT["events"]
-S_CHUNK = _SLOT["chunk"]
-S_POST = _SLOT["post"]
-S_MIDI_EV = _SLOT["midi_ev"]
-S_OMIDI_LEN = _SLOT["omidi_len"]
-S_OMIDI = _SLOT["omidi"]
-S_OOUT = _SLOT["oout"]
-S_MRING_T = _SLOT["mring_t"]
-S_MRING_B = _SLOT["mring_b"]
-S_TSTATE = _SLOT["tstate"]
-S_TFLOAT = _SLOT["tfloat"]
-S_MAPS = _SLOT["maps"]
-S_ORDER = _SLOT["order"]
-S_PHYS = _SLOT["phys"]
-S_COEF = _SLOT["coef"]
-S_LANES = _SLOT["lanes"]
-S_LANE_I = _SLOT["lane_i"]
-S_LANE_F = _SLOT["lane_f"]
-S_IST = _SLOT["ist"]
-S_FST = _SLOT["fst"]
-S_CTL = _SLOT["ctl"]
-S_TGT = _SLOT["tgt"]
-S_ALPHA = _SLOT["alpha"]
-S_BODY_LANES = _SLOT["body_lanes"]
-S_VINFO = _SLOT["vinfo"]
-S_VFLT = _SLOT["vflt"]
-S_VPARAM = _SLOT["vparam"]
-S_CHPARAM = _SLOT["chparam"]
-S_GPARAM = _SLOT["gparam"]
-S_ENG = _SLOT["eng"]
-S_EFL = _SLOT["efl"]
-S_PMIN = _SLOT["pmin"]
-S_PMAX = _SLOT["pmax"]
-S_MIX_BODY = _SLOT["mix_body"]
-S_MIX_BRIDGE = _SLOT["mix_bridge"]
-S_PROBE_V = _SLOT["probe_v"]
-S_PROBE_STICK = _SLOT["probe_stick"]
-
-FC_BODY_SCALE = 0
-FC_BRIDGE_SCALE = 1
-N_FCONST = 2
-
-U32_MASK = 0xFFFFFFFF
-OM_TIME = 0              # omidi_len columns: frame in the period, byte count
-OM_SIZE = 1
+# The layout (sizes, counters, table slots, arrays) is defined once, in callback_layout;
+# every name is also reachable as jack_rt.NAME.
+from .callback_layout import *  # noqa: E402,F401,F403
+from .callback_layout import _SLOT  # noqa: E402
 
 # The C signatures JACK calls (jack/types.h): process int(uint32_t, void*), xrun int(void*),
 # shutdown void(void*).
@@ -812,7 +674,7 @@ def entry_points() -> dict:
     return _ENTRIES
 
 
-class JackStream:
+class JackStream(CallbackStream):
     """The engine as a JACK client: audio out, MIDI in, the callback compiled.
 
     ``engine``: an :class:`engine.engine.Engine`. If it is active, its sample rate
@@ -965,68 +827,20 @@ class JackStream:
         rc = self._jack.jack_connect(self._client, source.encode(), destination.encode())
         return 0 if rc in (0, 17) else rc      # 17: EEXIST
 
-    def post_events(self, rows) -> int:
-        """[main-thread] Send engine event rows (an EventBuffer or (n, 7) array) to the
-        callback; they apply at the start of the next period (their offsets are
-        ignored), before that period's MIDI. Rows posted before start() wait for the
-        first period. Returns how many were queued (the ring holds POST_RING rows;
-        lock-free, never blocks)."""
-        if isinstance(rows, E.EventBuffer):
-            rows = rows.rows()
-        return self.state.post_rows(rows)
+    # --- what CallbackStream asks of a driver ---------------------------------------------
+    def _period_frames(self) -> int:
+        return self.buffer_size
 
-    def stop(self) -> None:
-        """[main-thread] Fade out (all notes off in the callback), deactivate, close.
+    def _can_fade(self) -> bool:
+        return not self.state.ctr[C_SHUTDOWN]
 
-        Safe to call twice, and after the server has gone. The engine is reset
-        afterwards (its parameters are kept).
-        """
-        if self._closed:
-            return
-        try:
-            if self._started and not self.state.ctr[C_SHUTDOWN]:
-                ctr = self.state.ctr
-                ctr[C_STOP_REQ] = 1
-                period_s = self.buffer_size / self.sample_rate
-                deadline = time.monotonic() + STOP_TIMEOUT_S
-                while ctr[C_STOP_STAGE] < 2 and time.monotonic() < deadline:
-                    time.sleep(period_s / 2)
-                # the faded period is in JACK's hands; let it reach the outputs
-                time.sleep(STOP_PERIODS * period_s)
-                self._jack.jack_deactivate(self._client)
-        finally:
-            self._started = False
-            self._closed = True
-            if self._client:
-                self._jack.jack_client_close(self._client)
-                self._client = None
-            if self.engine.active:
-                self.engine.reset()
+    def _after_fade(self) -> None:
+        self._jack.jack_deactivate(self._client)
 
-    close = stop
-
-    def __enter__(self):
-        self.start()
-        return self
-
-    def __exit__(self, *exc):
-        self.stop()
-
-    def __del__(self):
-        try:
-            self.stop()
-        except Exception:
-            pass
-
-    # --- measurements ---------------------------------------------------------------------
-    def block_times_us(self, first: int = 0, last: int | None = None) -> np.ndarray:
-        """[main-thread] Durations (microseconds) of callbacks number first..last-1
-        (default: all so far); only the latest BLOCK_RING are kept."""
-        done = int(self.state.ctr[C_CALLBACKS])
-        last = done if last is None else min(int(last), done)
-        first = max(int(first), last - BLOCK_RING, 0)
-        idx = np.arange(first, last) % BLOCK_RING
-        return self.state.ring[idx].astype(np.float64)
+    def _release(self) -> None:
+        if self._client:
+            self._jack.jack_client_close(self._client)
+            self._client = None
 
     def missed_periods_log(self) -> list[tuple[int, int]]:
         """[main-thread] The latest MISS_LOG irregular steps of the frame time, oldest
@@ -1038,23 +852,10 @@ class JackStream:
     def stats(self) -> dict:
         """[main-thread] Counters since start, and block-time percentiles of the
         latest BLOCK_RING periods."""
-        ctr = self.state.ctr.copy()
-        us = self.block_times_us(0, int(ctr[C_CALLBACKS]))
-        p50, p99 = (np.percentile(us, [50, 99]) if us.size else (float("nan"), float("nan")))
+        ctr, common = self._counter_stats()
         return {
             "client_name": self.client_name,
-            "callbacks": int(ctr[C_CALLBACKS]),
-            "xruns": int(ctr[C_XRUNS]),
-            "missed_periods": int(ctr[C_MISSED]),
-            "midi_events": int(ctr[C_MIDI_EVENTS] + ctr[C_MR_MESSAGES]),
-            "midi_ring_messages": int(ctr[C_MR_MESSAGES]),
-            "midi_ring_dropped": int(ctr[C_MR_DROPPED] + ctr[C_MR_FULL]),
-            "midi_ring_deferred_periods": int(ctr[C_MR_DEFERRED]),
-            "dropped_events": int(ctr[C_DROPPED]),
-            "chunked_periods": int(ctr[C_CHUNKED]),
-            "block_us_p50": float(p50),
-            "block_us_p99": float(p99),
-            "block_us_max": float(ctr[C_BLOCK_MAX_US]),
+            **common,
             "buffer_size": self.buffer_size,
             "sample_rate": self.sample_rate,
             "first_frame": int(ctr[C_FIRST_FRAME]),

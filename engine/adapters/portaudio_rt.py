@@ -63,11 +63,10 @@ from ..runtime import events as E
 from . import _native as N
 from . import _portaudio as P
 from . import jack_rt as J
+from .callback_stream import CallbackStream
 
 log = logging.getLogger(__name__)
 
-STOP_TIMEOUT_S = 1.0
-STOP_PERIODS = 3         # periods to let the faded period reach the device
 STALL_S = 1.0            # no callback for this long while started: the device is gone
 MISS_THRESHOLD = 0.75     # a call this many periods late counts as a missed period
 CLOSE_TIMEOUT_S = 0.5    # Pa_AbortStream + Pa_CloseStream, at most (see _close_stream)
@@ -180,7 +179,7 @@ def bind_portaudio(state: J.CallbackState, channels: int, sample_rate_hz: float)
     t[J.T_RATE_HZ] = int(round(sample_rate_hz))
 
 
-class PortAudioStream:
+class PortAudioStream(CallbackStream):
     """The engine as a PortAudio output stream, its callback compiled.
 
     ``device`` and ``host_api``: a name or an index as ``undertone devices`` lists
@@ -284,37 +283,15 @@ class PortAudioStream:
             return True
         return now - since < STALL_S
 
-    def post_events(self, rows) -> int:
-        """[main-thread] Send engine event rows (an EventBuffer or (n, 7) array) to the
-        callback; they apply at the start of the next callback. Returns how many were
-        queued (lock-free, never blocks)."""
-        if isinstance(rows, E.EventBuffer):
-            rows = rows.rows()
-        return self.state.post_rows(rows)
+    # --- what CallbackStream asks of a driver ---------------------------------------------
+    def _period_frames(self) -> int:
+        return self.block_size
 
-    def stop(self) -> None:
-        """[main-thread] Fade out (all notes off in the callback), stop, close.
+    def _can_fade(self) -> bool:
+        return self.alive()
 
-        Within STOP_TIMEOUT_S plus a few periods; safe to call twice and after the
-        device has gone (then the stream is aborted, not drained). The engine is
-        reset afterwards (its parameters are kept)."""
-        if self._closed:
-            return
-        try:
-            if self._started and self.alive():
-                ctr = self.state.ctr
-                ctr[J.C_STOP_REQ] = 1
-                period_s = self.block_size / self.sample_rate
-                deadline = time.monotonic() + STOP_TIMEOUT_S
-                while ctr[J.C_STOP_STAGE] < 2 and time.monotonic() < deadline:
-                    time.sleep(period_s / 2)
-                time.sleep(STOP_PERIODS * period_s)
-        finally:
-            self._started = False
-            self._closed = True
-            self._close_stream()
-            if self.engine.active:
-                self.engine.reset()
+    def _release(self) -> None:
+        self._close_stream()
 
     def _close_stream(self) -> None:
         """Abort and close the stream on a helper thread, waited for CLOSE_TIMEOUT_S: after
@@ -339,21 +316,6 @@ class PortAudioStream:
                         CLOSE_TIMEOUT_S)
             self._leaked.append((stream, worker))
 
-    close = stop
-
-    def __enter__(self):
-        self.start()
-        return self
-
-    def __exit__(self, *exc):
-        self.stop()
-
-    def __del__(self):
-        try:
-            self.stop()
-        except Exception:
-            pass
-
     # --- offline -----------------------------------------------------------------------
     def run_offline(self, nframes: int, midi=()) -> np.ndarray:
         """[main-thread, not running] One callback period through the C entry, as
@@ -361,38 +323,17 @@ class PortAudioStream:
         return run_offline(self.state, nframes, midi)
 
     # --- measurements ------------------------------------------------------------------
-    def block_times_us(self, first: int = 0, last: int | None = None) -> np.ndarray:
-        """[main-thread] Durations (microseconds) of callbacks first..last-1."""
-        done = int(self.state.ctr[J.C_CALLBACKS])
-        last = done if last is None else min(int(last), done)
-        first = max(int(first), last - J.BLOCK_RING, 0)
-        idx = np.arange(first, last) % J.BLOCK_RING
-        return self.state.ring[idx].astype(np.float64)
-
     def stats(self) -> dict:
         """[main-thread] Counters since start, block-time percentiles, and the output
         latency PortAudio reports for the stream (Pa_GetStreamInfo)."""
-        ctr = self.state.ctr.copy()
-        us = self.block_times_us(0, int(ctr[J.C_CALLBACKS]))
-        p50, p99 = (np.percentile(us, [50, 99]) if us.size else (float("nan"), float("nan")))
+        ctr, common = self._counter_stats()
         return {
             "driver": "portaudio",
             "device": self.device.name,
             "device_index": self.device.index,
             "host_api": self.device.host_api_name,
             "jack_client_name": self.jack_client_name,
-            "callbacks": int(ctr[J.C_CALLBACKS]),
-            "xruns": int(ctr[J.C_XRUNS]),
-            "missed_periods": int(ctr[J.C_MISSED]),
-            "midi_events": int(ctr[J.C_MIDI_EVENTS] + ctr[J.C_MR_MESSAGES]),
-            "midi_ring_messages": int(ctr[J.C_MR_MESSAGES]),
-            "midi_ring_dropped": int(ctr[J.C_MR_DROPPED] + ctr[J.C_MR_FULL]),
-            "midi_ring_deferred_periods": int(ctr[J.C_MR_DEFERRED]),
-            "dropped_events": int(ctr[J.C_DROPPED]),
-            "chunked_periods": int(ctr[J.C_CHUNKED]),
-            "block_us_p50": float(p50),
-            "block_us_p99": float(p99),
-            "block_us_max": float(ctr[J.C_BLOCK_MAX_US]),
+            **common,
             "buffer_size": self.block_size,
             "sample_rate": self.sample_rate,
             "output_latency_s": self.output_latency_s,
