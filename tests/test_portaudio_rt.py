@@ -35,7 +35,6 @@ import signal
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 
 import numpy as np
@@ -50,9 +49,9 @@ from undertone.engine.runtime.engine import Engine
 from undertone.engine.runtime.events import EventBuffer
 
 from console import UNDERTONE
-from rt_tools.jackd import (PERIOD, SAMPLE_RATE, CReference, JackServer, jack_env,
+from rt_tools.jackd import (PERIOD, SAMPLE_RATE, JackServer, jack_env,
                             stop_process)
-from test_realtime_jack import (CALLBACK_TOLERANCE, CHORD, VOICES, WINDOW_S, XRUN_FLOOR,
+from test_realtime_jack import (CALLBACK_TOLERANCE, VOICES, XRUN_FLOOR, stream_window,
                                 xrun_margin)
 
 # every test here meets the live JACK server or its timing: see rt_tools/noise.py
@@ -223,62 +222,11 @@ def stream(pa):
         s.stop()
 
 
-def _sound_chord(stream):
-    ev = EventBuffer()
-    ev.all_sound_off(0)
-    for key in CHORD:
-        ev.note_on(0, key, 0.8, channel=0)
-    assert stream.post_events(ev) == ev.count
-    deadline = time.monotonic() + 2.0
-    while stream.engine.sounding_voices() < VOICES and time.monotonic() < deadline:
-        time.sleep(0.01)
-    assert stream.engine.sounding_voices() == VOICES
-
-
 def _window(stream, server, *, busy: bool) -> dict:
-    _sound_chord(stream)
-    ref = CReference()
-    ref.start()
-    stop = threading.Event()
-
-    def spin():
-        while not stop.is_set():
-            sum(range(10000))
-
-    thread = threading.Thread(target=spin, daemon=True) if busy else None
-    try:
-        if thread:
-            thread.start()
-        time.sleep(0.3)
-        mark = server.log_mark()
-        s0, t0 = stream.stats(), time.monotonic()
-        time.sleep(WINDOW_S)
-        s1, t1 = stream.stats(), time.monotonic()
-        log = server.xruns_since(mark)
-        alive = stream.alive()
-    finally:
-        stop.set()
-        if thread:
-            thread.join()
-        ref.stop()
-    us = stream.block_times_us(s0["callbacks"], s1["callbacks"])
-    res = {
-        "callbacks": s1["callbacks"] - s0["callbacks"],
-        "expected": (t1 - t0) * SAMPLE_RATE / PERIOD,
-        "nominal": WINDOW_S * SAMPLE_RATE / PERIOD,
-        "underflows": s1["xruns"] - s0["xruns"],
-        "missed_periods": s1["missed_periods"] - s0["missed_periods"],
-        "p50": float(np.percentile(us, 50)), "p99": float(np.percentile(us, 99)),
-        "max": float(us.max()), "sounding": stream.engine.sounding_voices(),
-        "alive": alive, "ours": None, "c_client": None, "driver": None,
-        "latency_s": s1["output_latency_s"],
-    }
-    if log is not None:
-        res["ours"] = log.get(stream.jack_client_name, 0)
-        res["c_client"] = log.get(ref.name, 0)
-        res["driver"] = log.get("<driver>", 0)
-    label = "busy Python thread" if busy else "idle"
-    print(f"\n[portaudio] 20 s, {VOICES} voices, {label}: callbacks {res['callbacks']} "
+    res = stream_window(stream, server, stream.jack_client_name, busy=busy)
+    res["underflows"] = res["xruns"]              # PortAudio's output underflow flags
+    res["latency_s"] = res["stats"]["output_latency_s"]
+    print(f"\n[portaudio] 20 s, {VOICES} voices, {res['label']}: callbacks {res['callbacks']} "
           f"(nominal {res['nominal']:.0f}, expected from wall time {res['expected']:.0f}); "
           f"xruns ours {res['ours']} vs jack_simple_client {res['c_client']} (driver "
           f"{res['driver']}; PortAudio underflow flags {res['underflows']}, missed periods "

@@ -279,7 +279,11 @@ def _sound_chord(stream):
     assert stream.engine.sounding_voices() == VOICES
 
 
-def _stream_window(stream, server, *, busy: bool) -> dict:
+def stream_window(stream, server, client_name: str, *, busy: bool) -> dict:
+    """The 20 s window of a running stream (JackStream or PortAudioStream) beside
+    jack_simple_client, with or without a busy pure-Python thread in this process:
+    callbacks against wall time, the xruns the server log blames on each client, the
+    stream's own counters and block times."""
     _sound_chord(stream)
     ref = CReference()
     ref.start()
@@ -299,6 +303,7 @@ def _stream_window(stream, server, *, busy: bool) -> dict:
         time.sleep(WINDOW_S)
         s1, t1 = stream.stats(), time.monotonic()
         log = server.xruns_since(mark)
+        alive = stream.alive() if hasattr(stream, "alive") else True
     finally:
         stop.set()
         if thread:
@@ -309,21 +314,26 @@ def _stream_window(stream, server, *, busy: bool) -> dict:
         "callbacks": s1["callbacks"] - s0["callbacks"],
         "expected": (t1 - t0) * SAMPLE_RATE / PERIOD,
         "nominal": WINDOW_S * SAMPLE_RATE / PERIOD,
-        "xrun_notifications": s1["xruns"] - s0["xruns"],
+        "xruns": s1["xruns"] - s0["xruns"],
         "missed_periods": s1["missed_periods"] - s0["missed_periods"],
         "p50": float(np.percentile(us, 50)), "p99": float(np.percentile(us, 99)),
         "max": float(us.max()), "sounding": stream.engine.sounding_voices(),
-        "ours": None, "c_client": None, "driver": None,
+        "alive": alive, "ours": None, "c_client": None, "driver": None, "stats": s1,
+        "label": "busy Python thread" if busy else "idle",
     }
     if log is not None:
-        res["ours"] = log.get(stream.client_name, 0)
+        res["ours"] = log.get(client_name, 0)
         res["c_client"] = log.get(ref.name, 0)
         res["driver"] = log.get("<driver>", 0)
-    label = "busy Python thread" if busy else "idle"
-    print(f"\n[jack] 20 s, {VOICES} voices, {label}: callbacks {res['callbacks']} "
+    return res
+
+
+def _stream_window(stream, server, *, busy: bool) -> dict:
+    res = stream_window(stream, server, stream.client_name, busy=busy)
+    print(f"\n[jack] 20 s, {VOICES} voices, {res['label']}: callbacks {res['callbacks']} "
           f"(nominal {res['nominal']:.0f}, expected from wall time {res['expected']:.0f}); "
           f"xruns ours {res['ours']} vs jack_simple_client {res['c_client']} "
-          f"(driver {res['driver']}; xrun notifications {res['xrun_notifications']}, "
+          f"(driver {res['driver']}; xrun notifications {res['xruns']}, "
           f"missed periods {res['missed_periods']}); block us p50 {res['p50']:.0f} "
           f"p99 {res['p99']:.0f} max {res['max']:.0f}")
     return res
@@ -340,7 +350,7 @@ def _check_window(res):
     if res["ours"] is not None:
         ours, theirs = res["ours"], res["c_client"]
     else:                 # server log not readable: JACK's notifications are graph-wide
-        ours, theirs = res["xrun_notifications"], 0
+        ours, theirs = res["xruns"], 0
     allowed = max(theirs, XRUN_FLOOR) + xrun_margin(theirs)
     assert ours <= allowed, (allowed, res)
     assert res["missed_periods"] <= allowed, (allowed, res)
