@@ -2,7 +2,8 @@
 
 Offline: the callback is called through its C entry as PortAudio calls it (not an
 offline period: the ring is read only by live periods), with arrival times on
-CLOCK_MONOTONIC (what ``time.monotonic_ns()`` reads).
+the ring clock (_native.ring_clock: on Linux CLOCK_MONOTONIC, what
+``time.monotonic_ns()`` reads).
 """
 
 from __future__ import annotations
@@ -13,7 +14,9 @@ import time
 
 import numpy as np
 import pytest
+from numba import njit
 
+from undertone.engine.adapters import _native as N
 from undertone.engine.adapters import jack_rt as J
 from undertone.engine.adapters import midi_ring as MR
 from undertone.engine.adapters import portaudio_rt as PR
@@ -50,21 +53,79 @@ def _rows(state, kind):
     return rows[rows[:, E.EV_KIND] == kind]
 
 
+@njit
+def _compiled_clock_ns(tab):
+    return J._clock_ns(tab)
+
+
+def test_the_callback_reads_the_clock_the_midi_thread_stamps_with():
+    """_native.ring_clock: the compiled callback's reading (clock_gettime through its
+    address) falls between two readings of the MIDI thread's Python clock."""
+    kind, fn, clock_id, py_ns = N.ring_clock()
+    assert kind == N.CLOCK_GETTIME and fn != 0 and clock_id == time.CLOCK_MONOTONIC
+    assert py_ns is time.monotonic_ns
+    _, state = _state()
+    tab = state.table
+    assert tab[J.T_CLOCK_KIND] == kind and tab[J.T_FN_CLOCK] == fn
+    _compiled_clock_ns(tab)                         # compiled before it is timed
+    for _ in range(100):
+        before = py_ns()
+        got = _compiled_clock_ns(tab)
+        after = py_ns()
+        assert before <= got <= after
+
+
+def test_a_performance_counter_reads_in_ns_as_python_converts_it():
+    """The Windows path (QueryPerformanceCounter at its frequency) with a stand-in of
+    the same C shape, libc's time(&t) at 1 Hz; and the conversion against exact
+    integer arithmetic for counts up to 95 years at 3.58 MHz .. 9 GHz."""
+    import ctypes
+
+    tab = np.zeros(J.TABLE_SIZE, dtype=np.int64)
+    tab[J.T_CLOCK_KIND] = N.QPC
+    tab[J.T_FN_CLOCK] = ctypes.cast(ctypes.CDLL(None).time, ctypes.c_void_p).value
+    tab[J.T_CLOCK_ID] = 1
+    before = int(time.time())
+    got = _compiled_clock_ns(tab)
+    assert before * 10**9 <= got <= (int(time.time()) + 1) * 10**9 and got % 10**9 == 0
+    rng = np.random.default_rng(7)
+    for freq in (3_579_545, 10_000_000, 2_400_000_000, 9_000_000_000):
+        top = min(2**62, freq * 3 * 10**9)       # 95 years of uptime (ns then fit in int64)
+        for count in [0, 1, freq - 1, freq, top, *rng.integers(0, top, 50).tolist()]:
+            assert _qpc_ns(np.int64(count), np.int64(freq)) == count * 10**9 // freq
+
+
+@njit
+def _qpc_ns(count, freq):
+    return J.qpc_ns(count, freq)
+
+
+def _arrivals_then_a_period(keys):
+    """Ten note-ons that arrived 1.5 .. 0.6 ms ago and one not due yet, then a period;
+    again (a fresh engine) while the system took more than 1 ms to run that period:
+    the frames below need it within 1.17 ms."""
+    for _ in range(20):
+        engine, state = _state()
+        writer = MR.RingWriter(state)
+        _call(state)
+        state.events[:] = -1.0
+        t = time.monotonic_ns()
+        arrivals = [t - 1_500_000 + k * 100_000 for k in range(10)]   # 0.1 ms apart
+        for a, key in zip(arrivals, keys):
+            assert writer.push(bytes((0x90, key, 100)), a)
+        late = t + 50 * PERIOD_NS                       # not due yet: waits in the ring
+        assert writer.push(bytes((0x90, 80, 100)), late)
+        state.ctr[J.C_MR_START_NS] = 0                  # the period starts at the call
+        _call(state)
+        start = int(state.ctr[J.C_MR_START_NS])
+        if start - t < 1_000_000:
+            return engine, state, t, arrivals, start
+    raise AssertionError("the period never ran within 1 ms of the arrivals")
+
+
 def test_messages_land_one_period_after_arrival_at_their_frame():
-    engine, state = _state()
-    writer = MR.RingWriter(state)
-    _call(state)
-    state.events[:] = -1.0
-    t = time.monotonic_ns()
-    arrivals = [t - 1_500_000 + k * 100_000 for k in range(10)]   # 0.1 ms apart
     keys = [55 + k for k in range(10)]
-    for a, key in zip(arrivals, keys):
-        assert writer.push(bytes((0x90, key, 100)), a)
-    late = t + 50 * PERIOD_NS                       # not due yet: waits in the ring
-    assert writer.push(bytes((0x90, 80, 100)), late)
-    state.ctr[J.C_MR_START_NS] = 0                  # the period starts at the call
-    _call(state)
-    start = int(state.ctr[J.C_MR_START_NS])
+    engine, state, t, arrivals, start = _arrivals_then_a_period(keys)
     assert start >= t
     ons = _rows(state, E.NOTE_ON)
     assert ons[:, E.EV_KEY].tolist() == keys

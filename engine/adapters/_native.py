@@ -159,16 +159,43 @@ def quiet_stderr():
         os.close(devnull)
 
 
-def clock_address() -> tuple[int, int]:
-    """(clock_gettime's address, CLOCK_MONOTONIC) from the C library, for a kernel to
-    read the clock that ``time.monotonic_ns()`` reads; (0, 0) where there is none."""
+CLOCK_GETTIME = 0        # ring_clock kinds: clock_gettime(id, &timespec) (POSIX)
+QPC = 1                  # QueryPerformanceCounter(&count), at a frequency (Windows)
+
+
+def ring_clock() -> tuple[int, int, int, object]:
+    """The clock the MIDI ring's two sides share: (kind, the C function's address, its
+    clock id or QPC frequency, the Python function reading it in ns).
+
+    The MIDI thread stamps arrivals with the Python function; the audio callback
+    reads the same clock through the address. Linux: clock_gettime(CLOCK_MONOTONIC)
+    and time.monotonic_ns. macOS: time.monotonic is mach_absolute_time, which does
+    not count sleep while CLOCK_MONOTONIC does, so CLOCK_UPTIME_RAW (the same clock
+    as mach_absolute_time, in ns). Windows: QueryPerformanceCounter and
+    time.perf_counter_ns (Python's QPC clock). (0, 0, 0, time.monotonic_ns) where
+    none is found: the ring then places every message at frame 0."""
     import time
 
+    info = time.get_clock_info("monotonic").implementation
     try:
-        fn = ctypes.CDLL(None).clock_gettime
-        return ctypes.cast(fn, ctypes.c_void_p).value or 0, int(time.CLOCK_MONOTONIC)
+        if sys.platform == "win32":
+            if "QueryPerformanceCounter" not in time.get_clock_info("perf_counter").implementation:
+                raise OSError("perf_counter is not QueryPerformanceCounter")
+            k32 = ctypes.WinDLL("kernel32")
+            freq = ctypes.c_int64(0)
+            if not k32.QueryPerformanceFrequency(ctypes.byref(freq)) or freq.value <= 0:
+                raise OSError("no performance counter")
+            fn = ctypes.cast(k32.QueryPerformanceCounter, ctypes.c_void_p).value
+            return QPC, fn or 0, int(freq.value), time.perf_counter_ns
+        clock_id = time.CLOCK_MONOTONIC
+        if "mach_absolute_time" in info:
+            clock_id = time.CLOCK_UPTIME_RAW
+        elif "CLOCK_MONOTONIC" not in info:
+            raise OSError(f"time.monotonic is {info}")
+        fn = ctypes.cast(ctypes.CDLL(None).clock_gettime, ctypes.c_void_p).value
+        return CLOCK_GETTIME, fn or 0, int(clock_id), time.monotonic_ns
     except (OSError, AttributeError):
-        return 0, 0
+        return CLOCK_GETTIME, 0, 0, time.monotonic_ns
 
 
 MCL_CURRENT = 1

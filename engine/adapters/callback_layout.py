@@ -17,7 +17,7 @@ OFFLINE_MIDI_BYTES = 8
 OFFLINE_BLOCKS = 4               # an offline period may be this many max_blocks long
 MIDI_RING = 1 << 14      # rtmidi messages in flight (a burst of 10 000 in one period fits)
 MIDI_RING_BYTES = 4      # channel messages are at most 3 bytes
-MR_TIME = 0              # mring_t columns: arrival (CLOCK_MONOTONIC ns), byte count
+MR_TIME = 0              # mring_t columns: arrival (the ring clock, ns), byte count
 MR_SIZE = 1
 MR_FIELDS = 2
 MR_ROWS_PER_MSG = 2      # event rows a message may need, for the period's budget
@@ -46,7 +46,7 @@ C_MR_HEAD = 17           # MIDI thread: messages published
 C_MR_TAIL = 18           # audio: messages consumed (translated, dropped)
 C_MR_DROPPED = 19        # audio: note-less messages dropped (more due than a period holds)
 C_MR_FULL = 20           # MIDI thread: note-less messages dropped, the ring being full
-C_MR_START_NS = 21       # audio: the current period's start on CLOCK_MONOTONIC (smoothed)
+C_MR_START_NS = 21       # audio: the current period's start on the ring clock (smoothed)
 C_MR_DEFERRED = 22       # audio: periods that left note messages for the next one
 C_MR_MESSAGES = 23       # audio: ring messages translated
 N_COUNTERS = 24
@@ -63,13 +63,14 @@ T_N_OUT = 7
 T_MAX_BLOCK = 8
 T_BLOCK_RING = 9
 T_POST_RING = 10
-# Slots 11..15: the clock (block times of the PortAudio callback, the MIDI ring's period
-# clock for both) and the stream's rate.
-T_FN_CLOCK = 11          # clock_gettime's address (0: durations not measured)
-T_CLOCK_ID = 12          # CLOCK_MONOTONIC
+# Slots 11..16: the clock (block times of the PortAudio callback, the MIDI ring's period
+# clock for both; _native.ring_clock) and the stream's rate.
+T_FN_CLOCK = 11          # the clock function's address (0: no clock, durations not measured)
+T_CLOCK_ID = 12          # CLOCK_GETTIME: the clock id; QPC: the counter's frequency, Hz
 T_RATE_HZ = 13           # the stream's sample rate, frames per second
-T_TIMESPEC = 14          # two words: the audio thread's struct timespec
-T_OUT_PORT = 16          # T_OUT_PORT + c: output port c
+T_TIMESPEC = 14          # two words: the audio thread's struct timespec (or QPC's count)
+T_CLOCK_KIND = 16        # CLOCK_GETTIME or QPC
+T_OUT_PORT = 17          # T_OUT_PORT + c: output port c
 T_ARRAYS = T_OUT_PORT + MAX_OUTPUTS
 DESC = 4                 # per array: address, shape[0], shape[1], shape[2]
 

@@ -154,13 +154,24 @@ def _run_engine(tab, frames, out, events, n_events):
 
 @helper
 def _clock_ns(tab):
-    """[audio-thread] CLOCK_MONOTONIC in nanoseconds, through clock_gettime's raw
-    address in the table (0 without one)."""
+    """[audio-thread] The ring's clock (_native.ring_clock) in nanoseconds, through the
+    clock function's raw address in the table (0 without one)."""
     if tab[T_FN_CLOCK] == 0:
         return np.int64(0)
     ts = tab.ctypes.data + 8 * T_TIMESPEC
+    if tab[T_CLOCK_KIND] == N.QPC:
+        N.call_u32_ptr(tab[T_FN_CLOCK], ts)
+        return qpc_ns(tab[T_TIMESPEC], tab[T_CLOCK_ID])
     N.call_i32_i32_ptr(tab[T_FN_CLOCK], tab[T_CLOCK_ID], ts)
     return tab[T_TIMESPEC] * 1_000_000_000 + tab[T_TIMESPEC + 1]
+
+
+@helper
+def qpc_ns(count, freq):
+    """A performance-counter reading in ns, as Python's perf_counter_ns converts it
+    (whole seconds and the remainder apart: count * 1e9 would overflow int64; exact
+    for frequencies up to 9.2 GHz, Windows' being 10 MHz or the TSC's)."""
+    return (count // freq) * 1_000_000_000 + (count % freq) * 1_000_000_000 // freq
 
 
 @helper
@@ -182,10 +193,10 @@ def _keeps_notes(msg, size):
 def _ring_period(tab, ctr, events, n_ev, n, now_ns):
     """[audio-thread] The rtmidi messages due in this period, at their frames.
 
-    The period's start is CLOCK_MONOTONIC at the callback, smoothed: a callback can
-    only be late, so the start follows an earlier one at once and a later one by
-    MR_DRIFT_NS per period (clock drift), and resynchronises after a gap. A message
-    that arrived at ``a`` sounds one period later, at frame
+    The period's start is the ring clock (_native.ring_clock) at the callback,
+    smoothed: a callback can only be late, so the start follows an earlier one at
+    once and a later one by MR_DRIFT_NS per period (clock drift), and resynchronises
+    after a gap. A message that arrived at ``a`` sounds one period later, at frame
     ``(a + period - start) * rate`` of the period beginning at ``start`` (a constant
     latency of one period, as a hardware synth schedules incoming MIDI); older ones
     at frame 0; later ones wait for the next period.
@@ -270,7 +281,7 @@ def _sort_rows(events, lo, n_ev):
 
 @njit(**KERNEL)
 def _mring_push(ctr, mt, mb, t_ns, msg, size):
-    """[MIDI-thread] Publish one message that arrived at ``t_ns`` (CLOCK_MONOTONIC);
+    """[MIDI-thread] Publish one message that arrived at ``t_ns`` (the ring clock);
     1 if it went in, 0 if the ring is full (lock-free, never blocks)."""
     cap = mt.shape[0]
     head = ctr[C_MR_HEAD]
@@ -597,7 +608,7 @@ class CallbackState:
         t[T_FN_MIDI_EVENT_GET] = jack.address("jack_midi_event_get")
         t[T_FN_GET_TIME] = jack.address("jack_get_time")
         t[T_FN_LAST_FRAME_TIME] = jack.address("jack_last_frame_time")
-        t[T_FN_CLOCK], t[T_CLOCK_ID] = N.clock_address()
+        t[T_CLOCK_KIND], t[T_FN_CLOCK], t[T_CLOCK_ID] = N.ring_clock()[:3]
         t[T_RATE_HZ] = int(jack.jack_get_sample_rate(client)) if client else 0
         t[T_CLIENT] = client or 0
         t[T_MIDI_PORT] = midi_port or 0

@@ -3,15 +3,15 @@
 The producer side of jack_rt's MIDI ring (``CallbackState.mring_t``/``mring_b``,
 counters ``C_MR_*``): one Python thread polls python-rtmidi's ``get_message()``
 (never ``set_callback``: that runs Python inside RtMidi's own JACK process thread,
-shared/REALTIME.md) and publishes each message with its arrival time on
-CLOCK_MONOTONIC through the compiled ``jack_rt._mring_push`` (a fenced
-single-producer/single-consumer ring). The audio callback (JACK or PortAudio)
-places each message one period after its arrival, at its frame
-(``jack_rt._ring_period``).
+shared/REALTIME.md) and publishes each message with its arrival time on the clock
+the callback reads (``_native.ring_clock``: CLOCK_MONOTONIC on Linux) through the
+compiled ``jack_rt._mring_push`` (a fenced single-producer/single-consumer ring).
+The audio callback (JACK or PortAudio) places each message one period after its
+arrival, at its frame (``jack_rt._ring_period``).
 
 Arrival times: RtMidi stamps every message with the time since the previous one
 (its own clock, read when the message came in); the thread turns those deltas
-into absolute times with an anchor on CLOCK_MONOTONIC, the earliest that every
+into absolute times with an anchor on that clock, the earliest that every
 poll allows (a poll can only be later than the arrival), so how long the thread
 waited for the GIL does not move a message.
 
@@ -126,6 +126,7 @@ class RtMidiRingInput:
         self.lost_after_s = None
         self.lost_message = None
         self._t0 = time.monotonic()
+        self._clock_ns = N.ring_clock()[3]          # the clock the callback reads
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="midi-ring", daemon=True)
 
@@ -165,7 +166,7 @@ class RtMidiRingInput:
             log.warning("%s", self.lost_message)
 
     def _run(self) -> None:
-        anchor = None            # CLOCK_MONOTONIC ns of RtMidi's time 0
+        anchor = None            # the ring clock's ns at RtMidi's time 0
         since = 0                # RtMidi's time of the latest message, ns
         next_check = time.monotonic() + PORT_CHECK_S
         while not self._stop.is_set():
@@ -184,7 +185,7 @@ class RtMidiRingInput:
             if got is None:
                 self._stop.wait(POLL_S)
                 continue
-            now = time.monotonic_ns()
+            now = self._clock_ns()
             data, delta_s = got
             since += int(round(delta_s * 1e9))
             if anchor is None or now - since < anchor:

@@ -175,7 +175,7 @@ def bind_portaudio(state: J.CallbackState, channels: int, sample_rate_hz: float)
                              f"{J.MAX_OUTPUTS}")
     t = state.table
     t[J.T_N_OUT] = channels
-    t[J.T_FN_CLOCK], t[J.T_CLOCK_ID] = N.clock_address()
+    t[J.T_CLOCK_KIND], t[J.T_FN_CLOCK], t[J.T_CLOCK_ID] = N.ring_clock()[:3]
     t[J.T_RATE_HZ] = int(round(sample_rate_hz))
 
 
