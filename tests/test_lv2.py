@@ -1091,7 +1091,14 @@ def test_jalv_live_pitch_and_xruns(build, jack_server, tmp_path):
                                    reference=True, server=jack_server)
     assert fs == SAMPLE_RATE
     assert abs(len(audio) - LIVE_WINDOW_S * fs) <= 2 * PERIOD + 0.01 * LIVE_WINDOW_S * fs
-    np.testing.assert_array_equal(audio[:, 0], audio[:, 1])        # STUB-SPECIFIC: mono stub
+    # an xrun anywhere in the graph drops or repeats a period of the recording (or lets
+    # jack_rec copy the two outputs while jalv writes them) and can spoil the note it falls
+    # in: what it spoils is counted against the xruns the server log blames
+    spoiled = 1 if xruns is None else \
+        xruns["ours"] + xruns["c_client"] + (xruns.get("driver") or 0)
+    n = audio.shape[0] // PERIOD * PERIOD                               # STUB-SPECIFIC: mono
+    torn = np.flatnonzero((audio[:n, 0] != audio[:n, 1]).reshape(-1, PERIOD).any(axis=1))
+    assert torn.size <= spoiled, (torn, xruns)
     notes = _pitch_report(audio, fs)
     cents = np.array([c for _, c, _ in notes])
     keys = sorted({k for k, _, _ in notes})
@@ -1101,12 +1108,16 @@ def test_jalv_live_pitch_and_xruns(build, jack_server, tmp_path):
     # two notes a loop, a loop a second: all but the cut ones measured
     assert len(notes) >= 2 * LIVE_WINDOW_S / (LOOP / fs) - 3
     assert keys == sorted(k for _, k, _ in LIVE_NOTES)
-    # STUB-SPECIFIC: a steady sine, so the whole sustained note is at pitch. The real core
-    # will be measured on its settled part, against the offline engine.
-    assert np.all(np.abs(cents) <= PITCH_CENTS), cents
-    # STUB-SPECIFIC: jack_midiseq's velocity 64 -> level * 64/127 peak, RMS / sqrt(2)
+    # STUB-SPECIFIC: a steady sine, so the whole sustained note is at pitch (the real core
+    # is measured on its settled part, against the offline engine), and jack_midiseq's
+    # velocity 64 -> level * 64/127 peak, RMS / sqrt(2). The median note is exact; a note
+    # off in pitch or level is one an xrun spoiled: one per xrun, a tenth at most.
     levels = np.array([lv for _, _, lv in notes])
-    assert np.allclose(levels, _stub_rms(build, 0), rtol=0.02), levels
+    target = _stub_rms(build, 0)
+    assert np.median(levels) == pytest.approx(target, rel=0.02), levels
+    off = np.flatnonzero(~np.isclose(levels, target, rtol=0.02) |
+                         (np.abs(cents) > PITCH_CENTS))
+    assert off.size <= min(spoiled, len(notes) // 10), (off, levels[off], cents[off], xruns)
     if xruns is None:
         pytest.skip("per-client xruns unavailable (server log not readable, no JACK-Client)")
     allowed = max(xruns["c_client"], XRUN_FLOOR) + xrun_margin(xruns["c_client"])
