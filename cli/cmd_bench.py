@@ -205,13 +205,16 @@ def _builds(report: dict, quick: bool) -> list:
         if "error" not in c_ref:
             row["voice_vs_c"] = row["voice_ns"] / c_ref["ns_per_sample"]
             row["ceiling_vs_c_voices"] = row["ceiling_128"] / c_ref["voices_128"]
+            row["ceiling_f32_vs_c_voices"] = row["ceiling_128_f32"] / c_ref["voices_128"]
         rows.append(row)
         ratio = ("" if "error" in c_ref else
                  f"; one voice x{row['voice_vs_c']:.2f} of C, ceiling / C-reference voices "
-                 f"{row['ceiling_vs_c_voices']:.2f}")
+                 f"{row['ceiling_vs_c_voices']:.2f} (float32 lanes "
+                 f"{row['ceiling_f32_vs_c_voices']:.2f})")
         _say(f"build       {label:<15} {row['target']} width {row['lane_width']} "
              f"{'FMA' if row['fma'] else 'no FMA'}: one voice {row['voice_ns']:.1f} ns/sample, "
-             f"ceiling {row['ceiling_128']} voices at 128 frames{ratio}")
+             f"ceiling {row['ceiling_128']} voices at 128 frames, float32 lanes (width "
+             f"{row['lane_width_f32']}) {row['ceiling_128_f32']}{ratio}")
     return rows
 
 
@@ -232,9 +235,14 @@ def _builds_markdown(report: dict) -> list:
     out.append("| polyphony ceiling, 128 frames, p99 < 50 % | "
                + " | ".join(f"{r['ceiling_128']} voices (p99 {r['p99_us'] or 0:.0f} us)"
                             for r in rows) + " |")
+    out.append("| polyphony ceiling, float32 lanes, 128 frames, p99 < 50 % | "
+               + " | ".join(f"{r['ceiling_128_f32']} voices, width {r['lane_width_f32']} "
+                            f"(p99 {r['p99_us_f32'] or 0:.0f} us)" for r in rows) + " |")
     if have_c:
         out.append(f"| ceiling / C-reference voices ({cr['voices_128']:.1f}) | "
                    + " | ".join(f"**{r['ceiling_vs_c_voices']:.2f}**" for r in rows) + " |")
+        out.append(f"| float32 lanes: ceiling / C-reference voices | "
+                   + " | ".join(f"**{r['ceiling_f32_vs_c_voices']:.2f}**" for r in rows) + " |")
         out.append("| one voice / C reference | "
                    + " | ".join(f"{r['voice_vs_c']:.2f}" for r in rows) + " |")
     for r in report["builds"]:

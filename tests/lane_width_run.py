@@ -24,7 +24,7 @@ CASES = (("violin", (55, 64, 71, 79)),
          ("poly-pad", (43, 50, 55, 59, 62)))
 
 
-def play(name: str, keys) -> dict:
+def play(name: str, keys, precision: str = "float64", fs: float = FS) -> dict:
     from undertone.engine.kernels import engine_block as EB
     from undertone.engine.kernels import string_lanes as SL
     from undertone.engine.model import presets
@@ -32,9 +32,9 @@ def play(name: str, keys) -> dict:
     from undertone.engine.runtime.events import EventBuffer
 
     inst = presets.load_instrument(name)
-    eng = Engine(inst)
-    eng.activate(FS, BLOCK, 1)
-    n_blocks = int(SECONDS * FS) // BLOCK
+    eng = Engine(inst, precision)
+    eng.activate(fs, BLOCK, 1)
+    n_blocks = int(SECONDS * fs) // BLOCK
     nv = eng.vinfo.shape[0]
     vel = np.zeros((nv, n_blocks * BLOCK))
     stick = np.zeros((nv, n_blocks * BLOCK), dtype=np.uint8)
@@ -49,7 +49,7 @@ def play(name: str, keys) -> dict:
         stick[:, b * BLOCK:(b + 1) * BLOCK] = eng.probe_stick[:nv, :BLOCK]
     voice_keys = eng.vinfo[:nv, EB.V_KEY].astype(np.int64)
     by_key = np.array([int(np.flatnonzero(voice_keys == k)[0]) for k in keys])
-    return {"vel": vel[by_key], "stick": stick[by_key], "lanes": SL.LANES}
+    return {"vel": vel[by_key], "stick": stick[by_key], "lanes": eng.lane_width}
 
 
 def run_all() -> dict:

@@ -53,13 +53,13 @@ def test_the_gesture_really_moves_the_sound(reference):
 ENGINE_RATE = 48000
 
 
-def _engine_in_blocks(blocks):
+def _engine_in_blocks(blocks, precision="float64"):
     """Violin: an A string note released and left to die away, then the same string
     again; ``blocks`` cycles through the block sizes. Returns (output, idle sample)."""
     from undertone.engine.runtime.engine import Engine
     from undertone.engine.runtime.events import EventBuffer
 
-    eng = Engine(presets.load_instrument("violin"))
+    eng = Engine(presets.load_instrument("violin"), precision)
     eng.activate(float(ENGINE_RATE), 1024, 1)
     script = {0: ("on", 69), int(0.3 * ENGINE_RATE): ("off", 69),
               int(2.6 * ENGINE_RATE): ("on", 71)}
@@ -82,14 +82,16 @@ def _engine_in_blocks(blocks):
     return out[:, 0], idle_at
 
 
-def test_a_released_string_goes_idle_at_the_same_sample_for_any_block_size():
+@pytest.mark.parametrize("precision", ["float64", "float32"])
+def test_a_released_string_goes_idle_at_the_same_sample_for_any_block_size(precision):
     """The idle decision is on a fixed grid of samples: before, it was made at the end
     of each call, so a block of 1 stopped a string at its first quiet sample (still
-    audible) and the next note on that string started from rest instead of sliding."""
-    ref, idle_ref = _engine_in_blocks([1024])
+    audible) and the next note on that string started from rest instead of sliding.
+    The float32 lanes (difference form, their own denormal floor) too."""
+    ref, idle_ref = _engine_in_blocks([1024], precision)
     assert idle_ref is not None, "the released string never went idle: nothing tested"
     for blocks in ([1], [7], [128], [1000, 13, 256]):
-        out, idle_at = _engine_in_blocks(blocks)
+        out, idle_at = _engine_in_blocks(blocks, precision)
         assert idle_at is not None, blocks
         assert np.array_equal(out, ref), (blocks, np.flatnonzero(out != ref)[:3])
     tail = ref[int(2.5 * ENGINE_RATE):int(2.6 * ENGINE_RATE)]

@@ -66,12 +66,16 @@ def test_bench_quick_reports_figures_in_their_units(tmp_path):
     builds = {b["build"]: b for b in report["builds"]}
     assert builds["native"]["lane_width"] == SL.LANES == report["machine"]["lane_width"]
     assert builds["native"]["ceiling_128"] >= 1 and builds["native"]["voice_ns"] > 0
+    # ... and with float32 lanes: chunks twice as wide, their own ceiling
+    assert builds["native"]["lane_width_f32"] == 2 * SL.LANES
+    assert builds["native"]["ceiling_128_f32"] >= 1
     triple, name, feats = _target.numba_target()
     if triple.startswith("x86_64") and _target.vector_bits(triple, name, feats)[0] >= 256:
         hsw = builds["AVX2 (haswell)"]
         assert hsw["target"] == "haswell" and hsw["lane_width"] == 4 and hsw["fma"], hsw
         assert hsw["ceiling_128"] >= 1 and hsw["voice_ns"] > 0, hsw
         assert hsw["ceiling_vs_c_voices"] == hsw["ceiling_128"] / cr["voices_128"]
+        assert hsw["lane_width_f32"] == 8 and hsw["ceiling_128_f32"] >= 1, hsw
 
 
 def test_devices_lists_the_three_kinds(tmp_path):

@@ -168,7 +168,7 @@ def test_lane_state_is_cache_line_aligned():
     eng = _engine()
     assert eng.lanes.ctypes.data % 64 == 0 and eng.lane_f.ctypes.data % 64 == 0
     assert eng.lanes.shape == (SL.chunk_count(VOICES),
-                               SL.padded_modes(eng.coef.shape[2]) * SL.MODE_STRIDE)
+                               SL.padded_modes(eng.coef.shape[2]) * SL.mode_stride(SL.LANES))
 
 
 def test_a_broken_string_is_silenced_not_output():
@@ -182,7 +182,7 @@ def test_a_broken_string_is_silenced_not_output():
     before = eng.probe_v[:VOICES, :BLOCK].copy()
     c, lane = divmod(3, SL.LANES)                            # voice 3's first mode, both rows
     eng.lanes[c, SL.R_STATE0 * SL.LANES + lane] = np.nan
-    eng.lanes[c, (SL.R_STATE0 + 1) * SL.LANES + lane] = np.nan
+    eng.lanes[c, SL.R_STATE1 * SL.LANES + lane] = np.nan
     eng.process(out, None)
     assert np.all(np.isfinite(out)) and np.all(np.isfinite(eng.mix_body[:BLOCK]))
     assert eng.ist[3, S.I_RESETS] == 1 and eng.ist[:VOICES, S.I_RESETS].sum() == 1

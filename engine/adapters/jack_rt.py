@@ -549,6 +549,10 @@ class CallbackState:
     def __init__(self, engine, *, mappings=None, max_events: int | None = None):
         if not engine.active:
             raise ParameterError("the engine is not active; activate() it first")
+        if engine.lanes.dtype != np.float64:
+            raise ParameterError(f"precision {engine.precision} runs offline only (Engine.process,"
+                                 f" render); the real-time callback is compiled for float64 "
+                                 f"lanes: use precision float64")
         inst = engine.instrument
         self.engine = engine
         self.tstate, self.tfloat, self.maps = midi_rt.build_translator(

@@ -230,8 +230,8 @@ OPEN_CHUNK_SEMITONES = 3.0   # a free voice in an empty chunk counts as a chunk 
 
 
 @helper
-def _chunk_fit(key, vinfo, nvoices):
-    """The idle voice whose chunk of LANES strings sounds nearest to ``key``, or -1.
+def _chunk_fit(key, vinfo, nvoices, L):
+    """The idle voice whose chunk of ``L`` strings sounds nearest to ``key``, or -1.
 
     A chunk's modal pass runs as many modes as its lowest string needs, for all
     its lanes: a high note beside a low one pays for the low one's modes. So a
@@ -241,13 +241,13 @@ def _chunk_fit(key, vinfo, nvoices):
     """
     best = -1
     best_cost = 1e9
-    for c in range((nvoices + SL.LANES - 1) // SL.LANES):
+    for c in range((nvoices + L - 1) // L):
         free = -1
         lowest = 1e9
-        end = (c + 1) * SL.LANES
+        end = (c + 1) * L
         if nvoices < end:
             end = nvoices
-        for v in range(c * SL.LANES, end):
+        for v in range(c * L, end):
             if vinfo[v, V_STATE] == IDLE:
                 if free < 0:
                     free = v
@@ -263,10 +263,10 @@ def _chunk_fit(key, vinfo, nvoices):
 
 
 @njit(**PART)
-def allocate_poly(key, vinfo, nvoices):
+def allocate_poly(key, vinfo, nvoices, lanes):
     """An idle voice (in the chunk that fits ``key``), else the oldest released, else
     the oldest held."""
-    v = _chunk_fit(key, vinfo, nvoices)
+    v = _chunk_fit(key, vinfo, nvoices, SL.lanes_of(lanes))
     if v >= 0:
         return v
     best = -1
@@ -367,7 +367,7 @@ def apply_event(ev, now, tgt, vinfo, vflt, vparam, chparam, gparam, eng, efl, pm
         key = ev[EV_KEY]
         if 0.0 <= key <= 127.0:       # no MIDI key (NaN and +-inf included): no note
             if eng[E_MODE] == MODE_POLY:
-                v = allocate_poly(key, vinfo, nv)
+                v = allocate_poly(key, vinfo, nv, lanes)
             else:
                 v = allocate_string(key, now, vinfo, vflt, efl, nv)
             if v >= 0:
@@ -454,11 +454,12 @@ def sort_events(events, n, order):
 
 
 @helper
-def mark_sounding(c, lane_i, vinfo, nvoices):
-    """Mark which lanes of chunk ``c`` hold a sounding string; returns how many do."""
+def mark_sounding(c, lane_i, vinfo, nvoices, L):
+    """Mark which lanes of chunk ``c`` (``L`` strings) hold a sounding string;
+    returns how many do."""
     sounding = 0
-    for lane in range(SL.LANES):
-        v = c * SL.LANES + lane
+    for lane in range(L):
+        v = c * L + lane
         on = 1 if v < nvoices and vinfo[v, V_STATE] != IDLE else 0
         lane_i[c, SL.LI_ON + lane] = on
         sounding += on
@@ -492,7 +493,8 @@ def init_voices(gparam, phys, coef, lanes, lane_i, ist, fst, ctl, tgt):
         fst[v, S.F_GAIN] = 1.0
         fst[v, S.F_GAIN_TGT] = 1.0
         S.update_modes(phys[v], coef[v], ist[v], fst[v], ctl[v, P_PITCH], ctl[v, P_BETA])
-        SL.load_coefficients(v // SL.LANES, v % SL.LANES, coef.shape[2], coef[v], lanes)
+        L = SL.lanes_of(lanes)
+        SL.load_coefficients(v // L, v % L, coef.shape[2], coef[v], lanes)
     for c in range(lane_i.shape[0]):
         SL.update_groups(c, lanes, lane_i, ist, nv)
 
@@ -551,7 +553,7 @@ def engine_process(frames, out, events, n_events, order, phys, coef, lanes, lane
         end = min(ev_at, grid_at, frames)
         if end > pos:
             for c in range(lane_i.shape[0]):
-                if mark_sounding(c, lane_i, vinfo, nv) > 0:
+                if mark_sounding(c, lane_i, vinfo, nv, SL.lanes_of(lanes)) > 0:
                     # Control ticks on the engine's clock, not the chunk's: a string's
                     # ticks then do not depend on which strings share its chunk.
                     lane_i[c, SL.LI_CLOCK] = eng[E_SAMPLE] + pos

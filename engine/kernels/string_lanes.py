@@ -6,9 +6,10 @@ and the same per-string control tick (``update_modes`` writes each string's
 coefficients, copied here into its lane). What differs is the order of work:
 
 * the strings of a chunk advance together, one sample at a time, so the
-  modal pass (``lanes_simd.modal_pass``) runs LANES-wide over strings (the
-  target's vector width) and the friction solves of a sample are independent (the CPU overlaps them,
-  where one string alone waits on its own solve every sample);
+  modal pass (``lanes_simd.modal_pass``) runs L-wide over strings (the
+  target's vector width for the modal data's precision) and the friction
+  solves of a sample are independent (the CPU overlaps them, where one string
+  alone waits on its own solve every sample);
 * the friction kick of sample n is added inside the modal pass of sample n+1
   (one pass over the modes instead of two). The state stored between samples
   is therefore the displacement before that kick; the kick is pending in
@@ -19,8 +20,11 @@ Arrays (all owned by ``engine.engine.Engine``): ``lanes[c]`` the chunk's modal
 data (layout in ``lanes_simd``), ``lane_i[c]`` its parity, mode groups and
 which lanes sound, ``lane_f[c]`` the pending kicks, the passes' inputs and sums,
 ``body_lanes[c]`` the chunk's body resonators (coefficients and state). Voice
-``v`` is lane ``v % LANES`` of chunk ``v // LANES``; per-voice arrays (phys,
-coef, ist, fst, ctl) are indexed by ``v`` as in ``string_modal``.
+``v`` is lane ``v % L`` of chunk ``v // L``, where the chunk width ``L`` is
+``lanes_of(lanes)`` (``width_of(dtype)`` in Python): float64 modal data runs
+the two-step recursion, float32 the difference form (``lanes_simd``), the rest
+is float64 either way. Per-voice arrays (phys, coef, ist, fst, ctl) are indexed
+by ``v`` as in ``string_modal``.
 """
 
 import math
@@ -30,39 +34,45 @@ from numba import njit
 
 from ._flags import KERNEL, PART, helper
 from . import string_modal as S
-from .lanes_simd import (BODY_STRIDE, B_S0, B_S1, GROUP, LANES, LF_ALPHA, LF_BR, LF_BRIDGE,
-                         LF_CTL, LF_DIRECT, LF_DV0, LF_DV1, LF_DV2, LF_EVENT, LF_FN0, LF_FN1,
-                         LF_FN2, LF_FPREV, LF_GAIN, LF_GAIN_DB, LF_GAIN_TGT, LF_HIST, LF_INV_Z0,
-                         LF_KICK, LF_MIX, LF_MUD, LF_MUS, LF_ON, LF_PEAK, LF_SAWPHI, LF_SLIP,
-                         LF_SOLVE, LF_TAPS, LF_STICK, LF_STICK1, LF_SWPHI, LF_TGT, LF_V0, LF_VEL, LF_VF,
-                         LF_VH, LF_Y, LF_Y1, LF_Y2, LF_YB, MODE_STRIDE, N_LANE_F, R_A, R_B, R_PHI,
-                         R_STATE0, R_W, body_pass, bow_pass, fir_pass, flush_pass, modal_pass,
-                         output_pass, push_pass, smooth_pass)
+from .lanes_simd import (B_S0, B_S1, DENORMAL_FLOOR32, GROUP, LANES, LANES32, LF_ALPHA, LF_BR,
+                         LF_BRIDGE, LF_CTL, LF_DIRECT, LF_DV0, LF_DV1, LF_DV2, LF_EVENT, LF_FN0,
+                         LF_FN1, LF_FN2, LF_FPREV, LF_GAIN, LF_GAIN_DB, LF_GAIN_TGT, LF_HIST,
+                         LF_INV_Z0, LF_KICK, LF_MIX, LF_MUD, LF_MUS, LF_ON, LF_PEAK, LF_SAWPHI,
+                         LF_SLIP, LF_SOLVE, LF_TAPS, LF_STICK, LF_STICK1, LF_SWPHI, LF_TGT, LF_V0,
+                         LF_VEL, LF_VF, LF_VH, LF_Y, LF_Y1, LF_Y2, LF_YB, R_A, R_B, R_PHI,
+                         R_STATE0, R_STATE1, R_W, ROWS, BODY_ROWS, body_pass, body_stride,
+                         bow_pass, fir_pass, flush_pass, is_single, lane_f_size, lanes_of,
+                         modal_pass, mode_stride, output_pass, push_pass, smooth_pass, width_of)
 
 # --- lane_i: per-chunk integers (lane_f's layout is in lanes_simd) -------------------
-LI_PARITY = 0          # which state row holds the current displacement
+LI_PARITY = 0          # which state row holds the current displacement (float64)
 LI_GROUPS = 1          # mode groups the pass runs (GROUP modes each)
-LI_ON = 2              # LI_ON + l: 1 while lane l sounds
-LI_EXP = LI_ON + LANES   # lanes on the exponential friction law (solved by the scalar routine)
-LI_CLOCK = LI_EXP + 1    # the engine's sample clock (set by the caller): control ticks fall on it
-LI_DIRTY = LI_CLOCK + 1  # 1 while a sounding lane waits for its coefficients (I_DIRTY)
-LI_HPOS = LI_DIRTY + 1   # next slot of the chunk's FIR rings (string_modal I_HPOS)
-N_LANE_I = LI_HPOS + 1
+LI_EXP = 2             # lanes on the exponential friction law (solved by the scalar routine)
+LI_CLOCK = 3           # the engine's sample clock (set by the caller): control ticks fall on it
+LI_DIRTY = 4           # 1 while a sounding lane waits for its coefficients (I_DIRTY)
+LI_HPOS = 5            # next slot of the chunk's FIR rings (string_modal I_HPOS)
+LI_ON = 6              # LI_ON + l: 1 while lane l sounds
 
 
-def chunk_count(voices: int) -> int:
-    return (voices + LANES - 1) // LANES
+def lane_i_size(width: int) -> int:
+    """Values per row of ``lane_i`` for chunks of ``width`` strings."""
+    return LI_ON + width
 
 
-def aligned_zeros(shape, align_bytes: int = 64):
-    """float64 zeros whose first element sits on a cache-line boundary.
+def chunk_count(voices: int, width: int = LANES) -> int:
+    return (voices + width - 1) // width
+
+
+def aligned_zeros(shape, align_bytes: int = 64, dtype=np.float64):
+    """Zeros whose first element sits on a cache-line boundary.
 
     A 64-byte vector load from an address that is not 64-byte aligned spans two
     cache lines: the modal pass ran 1.6x slower on numpy's default alignment.
     """
     count = int(np.prod(shape))
-    buf = np.zeros(count + align_bytes // 8)
-    skip = (-buf.ctypes.data % align_bytes) // 8
+    size = np.dtype(dtype).itemsize
+    buf = np.zeros(count + align_bytes // size, dtype=dtype)
+    skip = (-buf.ctypes.data % align_bytes) // size
     return buf[skip:skip + count].reshape(shape)
 
 
@@ -71,31 +81,41 @@ def padded_modes(modes: int) -> int:
 
 
 @helper
-def _at(j, row, lane):
-    return j * MODE_STRIDE + row * LANES + lane
+def _at(j, row, lane, L):
+    return (j * ROWS + row) * L + lane
 
 
 @njit(**KERNEL)
 def load_coefficients(c, lane, upto, coef_v, lanes):
-    """Copy one string's recursion coefficients (modes < upto) into its lane."""
+    """Copy one string's recursion coefficients (modes < upto) into its lane; for
+    float32 lanes the difference form's g = 1 - b and c = 1 + b - a, formed in
+    float64 (their cancellation costs ~1e-10 relative, far below float32's 6e-8)."""
+    L = lanes_of(lanes)
+    single = is_single(lanes)
     for j in range(upto):
-        lanes[c, _at(j, R_A, lane)] = coef_v[S.C_A, j]
-        lanes[c, _at(j, R_B, lane)] = coef_v[S.C_B, j]
-        lanes[c, _at(j, R_PHI, lane)] = coef_v[S.C_PHI, j]
-        lanes[c, _at(j, R_W, lane)] = coef_v[S.C_W, j]
+        a = coef_v[S.C_A, j]
+        b = coef_v[S.C_B, j]
+        if single:
+            lanes[c, _at(j, R_A, lane, L)] = 1.0 - b
+            lanes[c, _at(j, R_B, lane, L)] = (1.0 + b) - a
+        else:
+            lanes[c, _at(j, R_A, lane, L)] = a
+            lanes[c, _at(j, R_B, lane, L)] = b
+        lanes[c, _at(j, R_PHI, lane, L)] = coef_v[S.C_PHI, j]
+        lanes[c, _at(j, R_W, lane, L)] = coef_v[S.C_W, j]
 
 
-def load_bodies(designs, phys, body_lanes, lane_f):
+def load_bodies(designs, phys, body_lanes, lane_f, width):
     """[main thread] Each string's body resonators (``body.design`` rows) into its lane.
 
     A string with fewer resonators than the widest leaves the rest at zero (silent).
     """
     for v, design in enumerate(designs):
-        c, lane = divmod(v, LANES)
+        c, lane = divmod(v, width)
         for r in range(design.shape[0]):
             for k in range(S.N_BODY_COEF):
-                body_lanes[c, r * BODY_STRIDE + k * LANES + lane] = design[r, k]
-        lane_f[c, LF_DIRECT + lane] = phys[v, S.P_BODY_DIRECT]
+                body_lanes[c, r * body_stride(width) + k * width + lane] = design[r, k]
+        lane_f[c, LF_DIRECT * width + lane] = phys[v, S.P_BODY_DIRECT]
 
 
 @njit(**KERNEL)
@@ -105,39 +125,43 @@ def update_groups(c, lanes, lane_i, ist, nvoices):
     Idle lanes do not count: their state is zero (``clear_lane``) and stays zero,
     and a lane that starts again is retuned before its first sample.
     """
+    L = lanes_of(lanes)
     widest = 0
-    for lane in range(LANES):
-        v = c * LANES + lane
+    for lane in range(L):
+        v = c * L + lane
         if v < nvoices and lane_i[c, LI_ON + lane] == 1:
             if ist[v, S.I_MACT] > widest:
                 widest = ist[v, S.I_MACT]
     groups = (widest + GROUP - 1) // GROUP
-    room = lanes.shape[1] // (GROUP * MODE_STRIDE)
+    room = lanes.shape[1] // (GROUP * ROWS * L)
     lane_i[c, LI_GROUPS] = room if room < groups else groups
 
 
 @helper
 def _zero_modes(c, lane, lo, hi, lanes):
+    L = lanes_of(lanes)
     for j in range(lo, hi):
-        lanes[c, _at(j, R_STATE0, lane)] = 0.0
-        lanes[c, _at(j, R_STATE0 + 1, lane)] = 0.0
+        lanes[c, _at(j, R_STATE0, lane, L)] = 0.0
+        lanes[c, _at(j, R_STATE1, lane, L)] = 0.0
 
 
 @njit(**KERNEL)
 def clear_lane(v, lanes, lane_f, body_lanes, ist, fst):
     """Silence one string: its modal state, pending kick, bow memory and body ring-down."""
-    c = v // LANES
-    lane = v % LANES
-    _zero_modes(c, lane, 0, lanes.shape[1] // MODE_STRIDE, lanes)
+    L = lanes_of(lanes)
+    c = v // L
+    lane = v % L
+    _zero_modes(c, lane, 0, lanes.shape[1] // (ROWS * L), lanes)
     for col in (LF_KICK, LF_SLIP, LF_STICK, LF_STICK1, LF_FPREV, LF_DV0, LF_DV1, LF_DV2, LF_Y1,
                 LF_Y2, LF_FN0, LF_FN1, LF_FN2, LF_EVENT):
-        lane_f[c, col + lane] = 0.0
+        lane_f[c, col * L + lane] = 0.0
     for slot in range(2 * S.FIR_MAX):
-        lane_f[c, LF_HIST + slot * LANES + lane] = 0.0
-    lane_f[c, LF_GAIN_DB + lane] = math.nan      # the next tick recomputes the gain target
-    for r in range(body_lanes.shape[1] // BODY_STRIDE):
-        body_lanes[c, r * BODY_STRIDE + B_S0 * LANES + lane] = 0.0
-        body_lanes[c, r * BODY_STRIDE + B_S1 * LANES + lane] = 0.0
+        lane_f[c, (LF_HIST + slot) * L + lane] = 0.0
+    lane_f[c, LF_GAIN_DB * L + lane] = math.nan      # the next tick recomputes the gain target
+    stride = BODY_ROWS * L
+    for r in range(body_lanes.shape[1] // stride):
+        body_lanes[c, r * stride + B_S0 * L + lane] = 0.0
+        body_lanes[c, r * stride + B_S1 * L + lane] = 0.0
     ist[v, S.I_SLIPPING] = 0
     ist[v, S.I_STICK] = 0
     S.ear_reset(ist[v], fst[v])
@@ -145,44 +169,54 @@ def clear_lane(v, lanes, lane_f, body_lanes, ist, fst):
 
 @helper
 def _flush_kick(c, lane, par, mact, lanes, lane_f):
-    g = lane_f[c, LF_KICK + lane]
+    L = lanes_of(lanes)
+    g = lane_f[c, LF_KICK * L + lane]
     if g != 0.0:
         for j in range(mact):
-            lanes[c, _at(j, R_STATE0 + par, lane)] += g * lanes[c, _at(j, R_PHI, lane)]
-        lane_f[c, LF_KICK + lane] = 0.0
+            x = g * lanes[c, _at(j, R_PHI, lane, L)]
+            if is_single(lanes):            # q and d = q - q- alike
+                lanes[c, _at(j, R_STATE0, lane, L)] += x
+                lanes[c, _at(j, R_STATE1, lane, L)] += x
+            else:
+                lanes[c, _at(j, R_STATE0 + par, lane, L)] += x
+        lane_f[c, LF_KICK * L + lane] = 0.0
 
 
 @njit(**PART)
 def retune(v, c, lane, phys, coef, lanes, lane_i, lane_f, ist, fst, nvoices):
     """New coefficients for one lane: its pitch or bow position moved, or a new note."""
+    L = lanes_of(lanes)
     old_mact = ist[v, S.I_MACT]
     # The pending kick belongs to the old mode shapes.
     _flush_kick(c, lane, lane_i[c, LI_PARITY], old_mact, lanes, lane_f)
     S.update_modes(phys[v], coef[v], ist[v], fst[v],
-                   lane_f[c, LF_CTL + S.K_PITCH * LANES + lane] + fst[v, S.F_EAR_SET],
-                   lane_f[c, LF_CTL + S.K_BETA * LANES + lane])
+                   lane_f[c, (LF_CTL + S.K_PITCH) * L + lane] + fst[v, S.F_EAR_SET],
+                   lane_f[c, (LF_CTL + S.K_BETA) * L + lane])
     mact = ist[v, S.I_MACT]
     load_coefficients(c, lane, old_mact if old_mact > mact else mact, coef[v], lanes)
-    for j in range(mact):                            # each mode keeps its physical amplitude
-        lanes[c, _at(j, R_STATE0, lane)] *= coef[v, S.C_RATIO, j]
-        lanes[c, _at(j, R_STATE0 + 1, lane)] *= coef[v, S.C_RATIO, j]
+    for j in range(mact):       # each mode keeps its physical amplitude (d is linear in q)
+        lanes[c, _at(j, R_STATE0, lane, L)] *= coef[v, S.C_RATIO, j]
+        lanes[c, _at(j, R_STATE1, lane, L)] *= coef[v, S.C_RATIO, j]
     _zero_modes(c, lane, mact, old_mact, lanes)      # modes a rising note drops
     ist[v, S.I_DIRTY] = 0
     if mact != old_mact:
         update_groups(c, lanes, lane_i, ist, nvoices)
-    _lane_constants(v, c, lane, phys, fst, lane_f)
+    _lane_constants(v, c, lane, phys, fst, lane_f, L)
 
 
 @helper
 def _flush_lane(c, lane, mact, lanes, body_lanes):
+    L = lanes_of(lanes)
+    floor = DENORMAL_FLOOR32 if is_single(lanes) else S.DENORMAL_FLOOR
     for j in range(mact):
         for r in range(2):
-            k = _at(j, R_STATE0 + r, lane)
-            if abs(lanes[c, k]) < S.DENORMAL_FLOOR:
+            k = _at(j, R_STATE0 + r, lane, L)
+            if abs(lanes[c, k]) < floor:
                 lanes[c, k] = 0.0
-    for r in range(body_lanes.shape[1] // BODY_STRIDE):
+    stride = BODY_ROWS * L
+    for r in range(body_lanes.shape[1] // stride):
         for row in (B_S0, B_S1):
-            k = r * BODY_STRIDE + row * LANES + lane
+            k = r * stride + row * L + lane
             if abs(body_lanes[c, k]) < S.DENORMAL_FLOOR:
                 body_lanes[c, k] = 0.0
 
@@ -195,96 +229,99 @@ def _chunk_tick(c, every, phys, coef, lanes, lane_i, lane_f, ist, fst, body_lane
     reference counts: one per chunk, not one per string); a string marked dirty (a
     new note, a changed parameter) at once.
     """
-    for lane in range(LANES):
-        v = c * LANES + lane
+    L = lanes_of(lanes)
+    for lane in range(L):
+        v = c * L + lane
         if lane_i[c, LI_ON + lane] == 0 or not (every or ist[v, S.I_DIRTY] == 1):
             continue
-        pitch = lane_f[c, LF_CTL + S.K_PITCH * LANES + lane] + fst[v, S.F_EAR_SET]
-        beta = lane_f[c, LF_CTL + S.K_BETA * LANES + lane]
+        pitch = lane_f[c, (LF_CTL + S.K_PITCH) * L + lane] + fst[v, S.F_EAR_SET]
+        beta = lane_f[c, (LF_CTL + S.K_BETA) * L + lane]
         if (ist[v, S.I_DIRTY] == 1 or abs(pitch - fst[v, S.F_PITCH]) > S.PITCH_EPS
                 or abs(beta - fst[v, S.F_BETA]) > S.BETA_EPS):
             retune(v, c, lane, phys, coef, lanes, lane_i, lane_f, ist, fst, nvoices)
         # dB -> linear costs a pow: only when the gain moved.
-        db = lane_f[c, LF_CTL + S.K_GAIN_DB * LANES + lane]
-        if db != lane_f[c, LF_GAIN_DB + lane]:
+        db = lane_f[c, (LF_CTL + S.K_GAIN_DB) * L + lane]
+        if db != lane_f[c, LF_GAIN_DB * L + lane]:
             fst[v, S.F_GAIN_TGT] = math.pow(10.0, db / 20.0)
-            lane_f[c, LF_GAIN_TGT + lane] = fst[v, S.F_GAIN_TGT]
-            lane_f[c, LF_GAIN_DB + lane] = db
+            lane_f[c, LF_GAIN_TGT * L + lane] = fst[v, S.F_GAIN_TGT]
+            lane_f[c, LF_GAIN_DB * L + lane] = db
         if not every:
             _flush_lane(c, lane, ist[v, S.I_MACT], lanes, body_lanes)
     lane_i[c, LI_DIRTY] = 0
     if every:
         flush_pass(lane_i[c, LI_GROUPS], lanes, c * lanes.shape[1],
-                   body_lanes.shape[1] // BODY_STRIDE, body_lanes, c * body_lanes.shape[1])
+                   body_lanes.shape[1] // (BODY_ROWS * L), body_lanes, c * body_lanes.shape[1])
 
 
 @helper
-def _lane_constants(v, c, lane, phys, fst, lane_f):
+def _lane_constants(v, c, lane, phys, fst, lane_f, L):
     """The per-string values the bow pass reads, into the chunk's lane (after a tick)."""
-    lane_f[c, LF_Y + lane] = fst[v, S.F_Y]
-    lane_f[c, LF_SWPHI + lane] = fst[v, S.F_SWPHI]
-    lane_f[c, LF_SAWPHI + lane] = fst[v, S.F_SAWPHI]
-    lane_f[c, LF_INV_Z0 + lane] = phys[v, S.P_INV_Z0]
-    lane_f[c, LF_MUS + lane] = phys[v, S.P_MUS]
-    lane_f[c, LF_MUD + lane] = phys[v, S.P_MUD]
-    lane_f[c, LF_V0 + lane] = phys[v, S.P_V0]
+    lane_f[c, LF_Y * L + lane] = fst[v, S.F_Y]
+    lane_f[c, LF_SWPHI * L + lane] = fst[v, S.F_SWPHI]
+    lane_f[c, LF_SAWPHI * L + lane] = fst[v, S.F_SAWPHI]
+    lane_f[c, LF_INV_Z0 * L + lane] = phys[v, S.P_INV_Z0]
+    lane_f[c, LF_MUS * L + lane] = phys[v, S.P_MUS]
+    lane_f[c, LF_MUD * L + lane] = phys[v, S.P_MUD]
+    lane_f[c, LF_V0 * L + lane] = phys[v, S.P_V0]
 
 
 @helper
 def _enter_chunk(c, phys, lanes, lane_i, lane_f, ist, fst, ctl, alpha, tgt, peak, peak_col,
                  nvoices):
     """Copy the chunk's per-string controls, constants, gains and peaks into its lanes
-    (structure of arrays, so the per-sample work runs LANES-wide); count
+    (structure of arrays, so the per-sample work runs L-wide); count
     exponential-law lanes and note whether a sounding lane is dirty."""
+    L = lanes_of(lanes)
     n_exp = 0
     dirty = 0
-    for lane in range(LANES):
-        v = c * LANES + lane
+    for lane in range(L):
+        v = c * L + lane
         on = lane_i[c, LI_ON + lane]
-        lane_f[c, LF_SOLVE + lane] = 0.0
-        lane_f[c, LF_ON + lane] = float(on)
+        lane_f[c, LF_SOLVE * L + lane] = 0.0
+        lane_f[c, LF_ON * L + lane] = float(on)
         if v >= nvoices:
             continue
         for k in range(S.N_CTL):
-            lane_f[c, LF_CTL + k * LANES + lane] = ctl[v, k]
-            lane_f[c, LF_TGT + k * LANES + lane] = tgt[v, k]
-            lane_f[c, LF_ALPHA + k * LANES + lane] = alpha[k]
-        _lane_constants(v, c, lane, phys, fst, lane_f)
+            lane_f[c, (LF_CTL + k) * L + lane] = ctl[v, k]
+            lane_f[c, (LF_TGT + k) * L + lane] = tgt[v, k]
+            lane_f[c, (LF_ALPHA + k) * L + lane] = alpha[k]
+        _lane_constants(v, c, lane, phys, fst, lane_f, L)
         for m in range(np.int64(phys[v, S.P_NFIR])):
-            lane_f[c, LF_TAPS + m * LANES + lane] = phys[v, S.P_FIR0 + m]
-        lane_f[c, LF_SLIP + lane] = float(ist[v, S.I_SLIPPING])
-        lane_f[c, LF_STICK1 + lane] = float(ist[v, S.I_STICK])
-        lane_f[c, LF_GAIN + lane] = fst[v, S.F_GAIN]
-        lane_f[c, LF_GAIN_TGT + lane] = fst[v, S.F_GAIN_TGT]
-        lane_f[c, LF_PEAK + lane] = peak[v, peak_col]
+            lane_f[c, (LF_TAPS + m) * L + lane] = phys[v, S.P_FIR0 + m]
+        lane_f[c, LF_SLIP * L + lane] = float(ist[v, S.I_SLIPPING])
+        lane_f[c, LF_STICK1 * L + lane] = float(ist[v, S.I_STICK])
+        lane_f[c, LF_GAIN * L + lane] = fst[v, S.F_GAIN]
+        lane_f[c, LF_GAIN_TGT * L + lane] = fst[v, S.F_GAIN_TGT]
+        lane_f[c, LF_PEAK * L + lane] = peak[v, peak_col]
         if on == 1:
             if ist[v, S.I_DIRTY] == 1:
                 dirty = 1
             if np.int64(phys[v, S.P_LAW]) == S.LAW_EXPONENTIAL:
                 n_exp += 1
             else:
-                lane_f[c, LF_SOLVE + lane] = 1.0
+                lane_f[c, LF_SOLVE * L + lane] = 1.0
     lane_i[c, LI_EXP] = n_exp
     lane_i[c, LI_DIRTY] = dirty
     update_groups(c, lanes, lane_i, ist, nvoices)
 
 
 @helper
-def _sync_controls(v, c, lane, lane_f, ctl):
+def _sync_controls(v, c, lane, lane_f, ctl, L):
     for k in range(S.N_CTL):
-        ctl[v, k] = lane_f[c, LF_CTL + k * LANES + lane]
+        ctl[v, k] = lane_f[c, (LF_CTL + k) * L + lane]
 
 
 @helper
-def _leave_chunk(c, lane_i, lane_f, ist, fst, ctl, peak, peak_col):
-    for lane in range(LANES):
+def _leave_chunk(c, lanes, lane_i, lane_f, ist, fst, ctl, peak, peak_col):
+    L = lanes_of(lanes)
+    for lane in range(L):
         if lane_i[c, LI_ON + lane] == 1:
-            v = c * LANES + lane
-            _sync_controls(v, c, lane, lane_f, ctl)
-            ist[v, S.I_SLIPPING] = np.int64(lane_f[c, LF_SLIP + lane])
-            ist[v, S.I_STICK] = np.int64(lane_f[c, LF_STICK1 + lane])
-            fst[v, S.F_GAIN] = lane_f[c, LF_GAIN + lane]
-            peak[v, peak_col] = lane_f[c, LF_PEAK + lane]
+            v = c * L + lane
+            _sync_controls(v, c, lane, lane_f, ctl, L)
+            ist[v, S.I_SLIPPING] = np.int64(lane_f[c, LF_SLIP * L + lane])
+            ist[v, S.I_STICK] = np.int64(lane_f[c, LF_STICK1 * L + lane])
+            fst[v, S.F_GAIN] = lane_f[c, LF_GAIN * L + lane]
+            peak[v, peak_col] = lane_f[c, LF_PEAK * L + lane]
 
 
 @njit(**PART)
@@ -292,56 +329,60 @@ def output_lanes(c, o, lanes, lane_i, lane_f, body_lanes, ist, fst, bridge_scale
                   mix_body, mix_bridge):
     """The output of one sample lane by lane: what output_pass leaves to scalar code
     (the soft limiter above its knee, a broken state)."""
-    for lane in range(LANES):
+    L = lanes_of(lanes)
+    for lane in range(L):
         if lane_i[c, LI_ON + lane] == 0:
             continue
-        v = c * LANES + lane
-        bridge = lane_f[c, LF_BRIDGE + lane]
-        yb = lane_f[c, LF_YB + lane]
+        v = c * L + lane
+        bridge = lane_f[c, LF_BRIDGE * L + lane]
+        yb = lane_f[c, LF_YB * L + lane]
         if not (abs(bridge) < S.STATE_LIMIT and abs(yb) < S.STATE_LIMIT):
             # Never let a broken state reach the output (kernels clamp, never raise).
             clear_lane(v, lanes, lane_f, body_lanes, ist, fst)
             ist[v, S.I_RESETS] += 1
             bridge = 0.0
             yb = 0.0
-            lane_f[c, LF_VEL + lane] = lane_f[c, LF_CTL + S.K_SPEED * LANES + lane]
-        g = lane_f[c, LF_GAIN + lane]
-        gain = g + S.GAIN_ALPHA * (lane_f[c, LF_GAIN_TGT + lane] - g)
-        lane_f[c, LF_GAIN + lane] = gain
+            lane_f[c, LF_VEL * L + lane] = lane_f[c, (LF_CTL + S.K_SPEED) * L + lane]
+        g = lane_f[c, LF_GAIN * L + lane]
+        gain = g + S.GAIN_ALPHA * (lane_f[c, LF_GAIN_TGT * L + lane] - g)
+        lane_f[c, LF_GAIN * L + lane] = gain
         ob = S.soft_limit(gain * bridge_scale * bridge)
         oy = S.soft_limit(gain * body_scale * yb)
         mix_bridge[o] += ob
         mix_body[o] += oy
-        lane_f[c, LF_PEAK + lane] = S.peak_of(lane_f[c, LF_PEAK + lane], ob, oy)
+        lane_f[c, LF_PEAK * L + lane] = S.peak_of(lane_f[c, LF_PEAK * L + lane], ob, oy)
 
 
 @njit(**PART)
-def exponential_lanes(c, phys, lane_i, lane_f):
+def exponential_lanes(c, phys, lanes, lane_i, lane_f):
     """The scalar friction solve for lanes on the exponential law (the bow pass does
     the hyperbolic law only), overwriting what the bow pass wrote for them; marks
-    their events as the bow pass does. Returns 1 if any lane had an event."""
+    their events as the bow pass does. Returns 1 if any lane had an event.
+    (``lanes`` only for the chunk width.)"""
+    L = lanes_of(lanes)
     any_event = 0
-    for lane in range(LANES):
-        v = c * LANES + lane
+    for lane in range(L):
+        v = c * L + lane
         if lane_i[c, LI_ON + lane] == 0 or np.int64(phys[v, S.P_LAW]) != S.LAW_EXPONENTIAL:
             continue
-        vfree = lane_f[c, LF_VH + lane]
-        contact = S.clamp(lane_f[c, LF_CTL + S.K_CONTACT * LANES + lane], 0.0, 1.0)
-        force = lane_f[c, LF_CTL + S.K_FORCE * LANES + lane] * contact
-        y = lane_f[c, LF_Y + lane]
-        was_slipping = np.int64(lane_f[c, LF_SLIP + lane])
+        vfree = lane_f[c, LF_VH * L + lane]
+        contact = S.clamp(lane_f[c, (LF_CTL + S.K_CONTACT) * L + lane], 0.0, 1.0)
+        force = lane_f[c, (LF_CTL + S.K_FORCE) * L + lane] * contact
+        y = lane_f[c, LF_Y * L + lane]
+        was_slipping = np.int64(lane_f[c, LF_SLIP * L + lane])
         f_str, sticking, slipping = S.friction_force(
-            vfree - lane_f[c, LF_CTL + S.K_SPEED * LANES + lane], y, force,
-            lane_f[c, LF_MUS + lane], lane_f[c, LF_MUD + lane], lane_f[c, LF_V0 + lane],
-            np.int64(phys[v, S.P_LAW]), was_slipping)
-        lane_f[c, LF_KICK + lane] = f_str
-        lane_f[c, LF_BRIDGE + lane] = lane_f[c, LF_BR + lane] + f_str * lane_f[c, LF_SWPHI + lane]
-        lane_f[c, LF_VEL + lane] = vfree + y * f_str
-        lane_f[c, LF_STICK + lane] = float(sticking)
-        lane_f[c, LF_SLIP + lane] = float(slipping)
-        event = ((lane_f[c, LF_STICK1 + lane] > 0.0 and slipping == 1)
+            vfree - lane_f[c, (LF_CTL + S.K_SPEED) * L + lane], y, force,
+            lane_f[c, LF_MUS * L + lane], lane_f[c, LF_MUD * L + lane],
+            lane_f[c, LF_V0 * L + lane], np.int64(phys[v, S.P_LAW]), was_slipping)
+        lane_f[c, LF_KICK * L + lane] = f_str
+        lane_f[c, LF_BRIDGE * L + lane] = (lane_f[c, LF_BR * L + lane]
+                                           + f_str * lane_f[c, LF_SWPHI * L + lane])
+        lane_f[c, LF_VEL * L + lane] = vfree + y * f_str
+        lane_f[c, LF_STICK * L + lane] = float(sticking)
+        lane_f[c, LF_SLIP * L + lane] = float(slipping)
+        event = ((lane_f[c, LF_STICK1 * L + lane] > 0.0 and slipping == 1)
                  or (was_slipping == 1 and sticking == 1))
-        lane_f[c, LF_EVENT + lane] = 1.0 if event else 0.0
+        lane_f[c, LF_EVENT * L + lane] = 1.0 if event else 0.0
         if event:
             any_event = 1
     return any_event
@@ -353,31 +394,37 @@ def transition_lanes(c, phys, lanes, lane_i, lane_f, ist, fst):
     places the event between the samples (the kick now, a retro kick into the
     previous sample) and the ear hears a release. Scalar: events are rare (two
     per period)."""
+    L = lanes_of(lanes)
     nxt = lane_i[c, LI_PARITY]            # the modal pass has flipped the parity
     cur = 1 - nxt
-    ntaps = np.int64(phys[c * LANES, S.P_NFIR])
+    ntaps = np.int64(phys[c * L, S.P_NFIR])
     pos = lane_i[c, LI_HPOS]
     last = pos - 1 if pos > 0 else ntaps - 1
-    for lane in range(LANES):
-        if lane_f[c, LF_EVENT + lane] == 0.0:
+    for lane in range(L):
+        if lane_f[c, LF_EVENT * L + lane] == 0.0:
             continue
-        v = c * LANES + lane
-        release = lane_f[c, LF_STICK1 + lane] > 0.0 and lane_f[c, LF_SLIP + lane] > 0.0
+        v = c * L + lane
+        release = lane_f[c, LF_STICK1 * L + lane] > 0.0 and lane_f[c, LF_SLIP * L + lane] > 0.0
         kick, retro, tau = S.event_forces(
-            release, lane_f[c, LF_DV0 + lane], lane_f[c, LF_DV1 + lane], lane_f[c, LF_DV2 + lane],
-            lane_f[c, LF_Y + lane], lane_f[c, LF_Y1 + lane], lane_f[c, LF_Y2 + lane],
-            lane_f[c, LF_FN0 + lane], lane_f[c, LF_FN1 + lane], lane_f[c, LF_FN2 + lane],
-            phys[v, S.P_MUS], phys[v, S.P_MUD], phys[v, S.P_V0], np.int64(phys[v, S.P_LAW]),
-            lane_f[c, LF_KICK + lane], lane_f[c, LF_FPREV + lane])
-        lane_f[c, LF_KICK + lane] = kick
+            release, lane_f[c, LF_DV0 * L + lane], lane_f[c, LF_DV1 * L + lane],
+            lane_f[c, LF_DV2 * L + lane], lane_f[c, LF_Y * L + lane],
+            lane_f[c, LF_Y1 * L + lane], lane_f[c, LF_Y2 * L + lane],
+            lane_f[c, LF_FN0 * L + lane], lane_f[c, LF_FN1 * L + lane],
+            lane_f[c, LF_FN2 * L + lane], phys[v, S.P_MUS], phys[v, S.P_MUD], phys[v, S.P_V0],
+            np.int64(phys[v, S.P_LAW]), lane_f[c, LF_KICK * L + lane],
+            lane_f[c, LF_FPREV * L + lane])
+        lane_f[c, LF_KICK * L + lane] = kick
         if retro != 0.0:
             _retro_lane(c, lane, cur, nxt, ist[v, S.I_MACT], retro, lanes)
-            k = LF_HIST + last * LANES + lane
-            S.add_retro_force(lane_f[c], k, k + ntaps * LANES, lane_f[c, LF_INV_Z0 + lane], retro)
-        lane_f[c, LF_BRIDGE + lane] = (lane_f[c, LF_BR + lane] + kick * lane_f[c, LF_SWPHI + lane]
-                                       + retro * lane_f[c, LF_SAWPHI + lane])
+            k = (LF_HIST + last) * L + lane
+            S.add_retro_force(lane_f[c], k, k + ntaps * L, lane_f[c, LF_INV_Z0 * L + lane],
+                              retro)
+        lane_f[c, LF_BRIDGE * L + lane] = (lane_f[c, LF_BR * L + lane]
+                                           + kick * lane_f[c, LF_SWPHI * L + lane]
+                                           + retro * lane_f[c, LF_SAWPHI * L + lane])
         if release and phys[v, S.P_EAR] > 0.5:
-            if S.ear_update(phys[v], ist[v], fst[v], lane_f[c, LF_CTL + S.K_PITCH * LANES + lane],
+            if S.ear_update(phys[v], ist[v], fst[v],
+                            lane_f[c, (LF_CTL + S.K_PITCH) * L + lane],
                             lane_i[c, LI_CLOCK], tau) == 1:
                 ist[v, S.I_DIRTY] = 1
                 lane_i[c, LI_DIRTY] = 1
@@ -385,11 +432,20 @@ def transition_lanes(c, phys, lanes, lane_i, lane_f, ist, fst):
 
 @helper(fastmath=False)
 def _retro_lane(c, lane, cur, nxt, mact, retro, lanes):
-    """string_modal.apply_retro for one lane of a chunk."""
+    """string_modal.apply_retro for one lane of a chunk: x into q_n, a x into q_n+1.
+    In the difference form q holds q_n+1 and d = q_n+1 - q_n, so q gains a x and d
+    (a - 1) x, with a - 1 = 1 - g - c from the stored coefficients."""
+    L = lanes_of(lanes)
     for j in range(mact):
-        x = retro * lanes[c, _at(j, R_PHI, lane)]
-        lanes[c, _at(j, R_STATE0 + cur, lane)] += x
-        lanes[c, _at(j, R_STATE0 + nxt, lane)] += lanes[c, _at(j, R_A, lane)] * x
+        x = retro * lanes[c, _at(j, R_PHI, lane, L)]
+        if is_single(lanes):
+            am1 = 1.0 - np.float64(lanes[c, _at(j, R_A, lane, L)]) \
+                - np.float64(lanes[c, _at(j, R_B, lane, L)])
+            lanes[c, _at(j, R_STATE0, lane, L)] += (am1 + 1.0) * x
+            lanes[c, _at(j, R_STATE1, lane, L)] += am1 * x
+        else:
+            lanes[c, _at(j, R_STATE0 + cur, lane, L)] += x
+            lanes[c, _at(j, R_STATE0 + nxt, lane, L)] += lanes[c, _at(j, R_A, lane, L)] * x
 
 
 @njit(**PART)
@@ -405,53 +461,54 @@ def process_chunk(n, start, c, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl,
 
     While the chunk runs, its strings' controls, friction constants, stick/slip
     states, gains and peaks live in its lanes of ``lane_f`` (``_enter_chunk``,
-    written back by ``_leave_chunk``), so every step of a sample is a LANES-wide
+    written back by ``_leave_chunk``), so every step of a sample is an L-wide
     pass; scalar code runs only for what is rare (a control tick, the
     exponential law, the limiter above its knee, a broken state). No per-string
     call per sample: passing an array to a compiled call costs two atomic
     reference-count updates per array.
     """
-    base = c * LANES
+    L = lanes_of(lanes)
+    base = c * L
     x_off = c * lanes.shape[1]
     f_off = c * lane_f.shape[1]
     b_off = c * body_lanes.shape[1]
-    n_res = body_lanes.shape[1] // BODY_STRIDE
+    n_res = body_lanes.shape[1] // (BODY_ROWS * L)
     ntaps = np.int64(phys[base, S.P_NFIR])
     _enter_chunk(c, phys, lanes, lane_i, lane_f, ist, fst, ctl, alpha, tgt, peak, peak_col,
                  nvoices)
     for i in range(n):
         o = start + i
-        smooth_pass(lane_f, f_off)
+        smooth_pass(lanes, lane_f, f_off)
         every = lane_i[c, LI_CLOCK] % S.CONTROL_TICK == 0
         if every or lane_i[c, LI_DIRTY] == 1:
             _chunk_tick(c, every, phys, coef, lanes, lane_i, lane_f, ist, fst, body_lanes,
                         nvoices)
         lane_i[c, LI_CLOCK] += 1
         par = lane_i[c, LI_PARITY]
-        modal_pass(lane_i[c, LI_GROUPS], lanes, x_off, par, lane_f, f_off + LF_KICK,
-                   f_off + LF_VF)
+        modal_pass(lane_i[c, LI_GROUPS], lanes, x_off, par, lane_f, f_off + LF_KICK * L,
+                   f_off + LF_VF * L)
         lane_i[c, LI_PARITY] = 1 - par
         # From here on string_modal.process_block's sample: bow, bridge, body, output.
-        fir_pass(ntaps, lane_f, f_off, lane_i[c, LI_HPOS])
-        events = bow_pass(lane_f, f_off)
+        fir_pass(lanes, ntaps, lane_f, f_off, lane_i[c, LI_HPOS])
+        events = bow_pass(lanes, lane_f, f_off)
         if lane_i[c, LI_EXP] > 0:
-            events |= exponential_lanes(c, phys, lane_i, lane_f)
+            events |= exponential_lanes(c, phys, lanes, lane_i, lane_f)
         if events:
             transition_lanes(c, phys, lanes, lane_i, lane_f, ist, fst)
-        push_pass(lane_f, f_off, lane_i[c, LI_HPOS], ntaps)
+        push_pass(lanes, lane_f, f_off, lane_i[c, LI_HPOS], ntaps)
         lane_i[c, LI_HPOS] = lane_i[c, LI_HPOS] + 1 if lane_i[c, LI_HPOS] + 1 < ntaps else 0
-        body_pass(n_res, body_lanes, b_off, lane_f, f_off + LF_BRIDGE, f_off + LF_DIRECT,
-                  f_off + LF_YB)
-        lane_f[c, LF_MIX] = mix_bridge[o]
-        lane_f[c, LF_MIX + 1] = mix_body[o]
-        if output_pass(lane_f, f_off, bridge_scale, body_scale) == 0:
-            mix_bridge[o] = lane_f[c, LF_MIX]
-            mix_body[o] = lane_f[c, LF_MIX + 1]
+        body_pass(lanes, n_res, body_lanes, b_off, lane_f, f_off + LF_BRIDGE * L,
+                  f_off + LF_DIRECT * L, f_off + LF_YB * L)
+        lane_f[c, LF_MIX * L] = mix_bridge[o]
+        lane_f[c, LF_MIX * L + 1] = mix_body[o]
+        if output_pass(lanes, lane_f, f_off, bridge_scale, body_scale) == 0:
+            mix_bridge[o] = lane_f[c, LF_MIX * L]
+            mix_body[o] = lane_f[c, LF_MIX * L + 1]
         else:
             output_lanes(c, o, lanes, lane_i, lane_f, body_lanes, ist, fst, bridge_scale,
                          body_scale, mix_body, mix_bridge)
-        for lane in range(LANES):
+        for lane in range(L):
             if lane_i[c, LI_ON + lane] == 1:
-                probe_v[base + lane, o] = lane_f[c, LF_VEL + lane]
-                probe_stick[base + lane, o] = np.int64(lane_f[c, LF_STICK + lane])
-    _leave_chunk(c, lane_i, lane_f, ist, fst, ctl, peak, peak_col)
+                probe_v[base + lane, o] = lane_f[c, LF_VEL * L + lane]
+                probe_stick[base + lane, o] = np.int64(lane_f[c, LF_STICK * L + lane])
+    _leave_chunk(c, lanes, lane_i, lane_f, ist, fst, ctl, peak, peak_col)

@@ -20,6 +20,10 @@ MODES = ("strings", "poly")
 BOWINGS = ("player", "fixed")
 RELEASES = ("lift", "stop")
 OUTPUTS = ("body", "bridge")
+# The modal data's arithmetic: float32 has twice the strings per vector register
+# (difference-form recursion, engine.kernels.lanes_simd); the bow, body and output
+# stay float64 either way.
+PRECISIONS = ("float64", "float32")
 MAX_VOICES = 512
 
 
@@ -41,6 +45,7 @@ class Instrument:
     source: str = ""
     demo: str = ""                                  # a gesture or MIDI file that shows it off
     expect: dict = field(default_factory=dict)      # what the demo should measure
+    precision: str = "float64"                      # of the modal lanes (PRECISIONS)
 
     @property
     def voice_count(self) -> int:

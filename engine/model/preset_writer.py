@@ -47,7 +47,8 @@ def dump_instrument(inst: Instrument, params: dict | None = None, *, name: str |
                                  "release": inst.release, "output": inst.output,
                                  "mpe": bool(inst.mpe),
                                  "pitch_bend_range_semitones":
-                                     float(inst.pitch_bend_range_semitones)})
+                                     float(inst.pitch_bend_range_semitones),
+                                 "precision": inst.precision})
     out += _table("params", {k: float(values[k]) for k in P.BY_KEY if k in values})
     f = first.friction
     out += _table("friction", {"law": f.law, "mu_s": f.mu_s, "mu_d": f.mu_d, "v0_mps": f.v0_mps})

@@ -292,13 +292,13 @@ class _Validator:
 INSTRUMENT_TOP = ("version", "name", "description", "instrument", "friction", "body",
                   "params", "strings", "midi", "demo")
 INSTRUMENT_FIELDS = ("mode", "voices", "release", "output", "mpe", "pitch_bend_range_semitones",
-                     "bowing")
+                     "bowing", "precision")
 STRING_TABLE_KEYS = ("name",) + tuple(STRING_FIELDS) + tuple(LOSS_FIELDS)
 DEMO_KEYS = ("file", "start_s", "end_s", "expect_pitch_hz", "expect_ratio", "nominal_f0_hz")
 
 
 def instrument_from_dict(data: dict, source: str = "<preset>"):
-    from .instrument import BOWINGS, MODES, OUTPUTS, RELEASES, MAX_VOICES, Instrument
+    from .instrument import BOWINGS, MODES, OUTPUTS, PRECISIONS, RELEASES, MAX_VOICES, Instrument
 
     version = _version(data, source)
     if version == FORMAT_VERSION:
@@ -314,6 +314,7 @@ def instrument_from_dict(data: dict, source: str = "<preset>"):
     release = _choice(v, inst, "release", RELEASES, "lift")
     output = _choice(v, inst, "output", OUTPUTS, "body")
     bowing = _choice(v, inst, "bowing", BOWINGS, "player")
+    precision = _choice(v, inst, "precision", PRECISIONS, "float64")
     voices = inst.get("voices", 1)
     if isinstance(voices, bool) or not isinstance(voices, int) or not 1 <= voices <= MAX_VOICES:
         raise PresetError(f"{source}: instrument.voices = {voices!r}; allowed 1 .. {MAX_VOICES}")
@@ -350,7 +351,8 @@ def instrument_from_dict(data: dict, source: str = "<preset>"):
     midi_map = _midi(data.get("midi", {}), source)
     demo, expect = _demo(v, data.get("demo", {}), source)
     return Instrument(name, description, tuple(strings), mode, bowing, voices, release, output,
-                      mpe, bend, params, midi_map, tuple(names), source, demo, expect)
+                      mpe, bend, params, midi_map, tuple(names), source, demo, expect,
+                      precision)
 
 
 def _migrate_v1(pre: Preset, demo: str = "", expect: dict | None = None):

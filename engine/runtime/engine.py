@@ -38,7 +38,7 @@ from ..model import params as P
 from . import prebuild
 from ..errors import ParameterError
 from .events import EV_FIELDS, EventBuffer
-from ..model.instrument import Instrument
+from ..model.instrument import PRECISIONS, Instrument
 from ..kernels import engine_block as EB
 from ..kernels import string_lanes as SL
 from ..kernels import string_modal as K
@@ -58,8 +58,18 @@ MIDI_CHANNELS = 16
 class Engine:
     """Bowed strings driven by events. See the module docstring for the lifecycle."""
 
-    def __init__(self, instrument: Instrument):
+    def __init__(self, instrument: Instrument, precision: str | None = None):
+        """``precision``: the modal lanes' arithmetic, "float64" or "float32" (twice
+        the strings per vector register); default the instrument's (a preset's
+        ``instrument.precision``, itself "float64" unless it says otherwise)."""
         self.instrument = instrument
+        precision = instrument.precision if precision is None else precision
+        if precision not in PRECISIONS:
+            raise ParameterError(f"precision {precision!r} is not allowed; use "
+                                 f"{' or '.join(PRECISIONS)}")
+        self.precision = precision
+        self.lane_dtype = np.dtype(precision)
+        self.lane_width = SL.width_of(self.lane_dtype)
         self.active = False
         self.sample_rate_hz = 0.0
         self.max_block = 0
@@ -93,17 +103,19 @@ class Engine:
         nb = max(d.shape[0] for d in designs)
         self.phys = np.stack([build_phys(p, fs) for p in strings])
         self.coef = np.zeros((nv, K.N_COEF, mmax))
-        nc = SL.chunk_count(nv)
-        self.lanes = SL.aligned_zeros((nc, SL.padded_modes(mmax) * SL.MODE_STRIDE))
-        self.lane_i = np.zeros((nc, SL.N_LANE_I), dtype=np.int64)
-        self.lane_f = SL.aligned_zeros((nc, SL.N_LANE_F))
+        width = self.lane_width
+        nc = SL.chunk_count(nv, width)
+        self.lanes = SL.aligned_zeros((nc, SL.padded_modes(mmax) * SL.mode_stride(width)),
+                                      dtype=self.lane_dtype)
+        self.lane_i = np.zeros((nc, SL.lane_i_size(width)), dtype=np.int64)
+        self.lane_f = SL.aligned_zeros((nc, SL.lane_f_size(width)))
         self.ist = np.zeros((nv, K.N_IST), dtype=np.int64)
         self.fst = np.zeros((nv, K.N_FST))
         self.ctl = np.zeros((nv, K.N_CTL))
         self.tgt = np.zeros((nv, K.N_CTL))
         self.alpha = smoothing_coefficients(fs)
-        self.body_lanes = SL.aligned_zeros((nc, nb * SL.BODY_STRIDE))
-        SL.load_bodies(designs, self.phys, self.body_lanes, self.lane_f)
+        self.body_lanes = SL.aligned_zeros((nc, nb * SL.body_stride(width)))
+        SL.load_bodies(designs, self.phys, self.body_lanes, self.lane_f, width)
         self.vinfo = np.zeros((nv, EB.N_VINFO), dtype=np.int64)
         self.vflt = np.zeros((nv, EB.N_VFLT))
         self.vflt[:, EB.VF_OPEN_KEY] = [_midi_key(p.string.f0_hz) for p in strings]
@@ -175,7 +187,7 @@ class Engine:
         """[main-thread] Compile (or load) and warm every kernel activate would, without
         activating this engine. For a caller about to start threads (a JACK client):
         the compile helpers fork only from a process with one thread."""
-        Engine(self.instrument).activate(48000.0, 1, channels)
+        Engine(self.instrument, self.precision).activate(48000.0, 1, channels)
 
     def _warm(self) -> None:
         out = np.zeros((1, self.channels), dtype=np.float32)

@@ -180,10 +180,10 @@ def _sounding_voice(eng: Engine, instrument: str, key: int) -> int:
 
 
 def poly_engine(voices: int, block: int, sample_rate_hz: float = RATE,
-                preset: str = "violin-g") -> Engine:
+                preset: str = "violin-g", precision: str = "float64") -> Engine:
     inst = presets.load_instrument(preset)
     inst = dataclasses.replace(inst, mode="poly", voices=voices)
-    eng = Engine(inst)
+    eng = Engine(inst, precision)
     eng.activate(sample_rate_hz, block, 1)
     return eng
 
@@ -227,9 +227,10 @@ def block_times(voices: int, block: int, *, seconds: float = 1.0,
 
 
 def _repeated_block_times(voices: int, block: int, *, seconds: float, repeats: int,
-                          sample_rate_hz: float, preset: str = "violin-g") -> dict:
+                          sample_rate_hz: float, preset: str = "violin-g",
+                          precision: str = "float64") -> dict:
     """block_times ``repeats`` times on one engine: medians, with each run's p99 kept."""
-    eng = poly_engine(voices, block, sample_rate_hz, preset)
+    eng = poly_engine(voices, block, sample_rate_hz, preset, precision)
     runs = [block_times(voices, block, seconds=seconds, sample_rate_hz=sample_rate_hz,
                         engine=eng) for _ in range(repeats)]
     med = dict(runs[0])
@@ -243,7 +244,8 @@ def _repeated_block_times(voices: int, block: int, *, seconds: float, repeats: i
 
 
 def polyphony_ceiling(block: int, *, seconds: float = 1.0, repeats: int = 3, limit: int = 512,
-                      sample_rate_hz: float = RATE, preset: str = "violin-g") -> dict:
+                      sample_rate_hz: float = RATE, preset: str = "violin-g",
+                      precision: str = "float64") -> dict:
     """Largest voice count whose p99 block time stays under CEILING_FRACTION of the period.
 
     The voices are a poly engine of ``preset``'s first string at the preset's
@@ -253,18 +255,21 @@ def polyphony_ceiling(block: int, *, seconds: float = 1.0, repeats: int = 3, lim
     Each count is measured ``repeats`` times (``seconds`` each) and judged by the
     median of the runs' p99 (each run's p99 is kept: the spread). Doubling then
     bisection; every count tried is measured, and the answer is a count that was
-    itself measured under the bound.
+    itself measured under the bound. ``precision``: the engine's modal lanes
+    ("float64" or "float32").
     """
     tried = {}
 
     def ok(n):
         if n not in tried:
             tried[n] = _repeated_block_times(n, block, seconds=seconds, repeats=repeats,
-                                             sample_rate_hz=sample_rate_hz, preset=preset)
+                                             sample_rate_hz=sample_rate_hz, preset=preset,
+                                             precision=precision)
         return tried[n]["p99_fraction"] < CEILING_FRACTION
 
     if not ok(1):
-        return {"block": block, "preset": preset, "ceiling": 0, "tried": tried}
+        return {"block": block, "preset": preset, "precision": precision, "ceiling": 0,
+                "tried": tried}
     lo, hi = 1, 2
     while hi <= limit and ok(hi):
         lo, hi = hi, hi * 2
@@ -275,8 +280,8 @@ def polyphony_ceiling(block: int, *, seconds: float = 1.0, repeats: int = 3, lim
             lo = mid
         else:
             hi = mid
-    return {"block": block, "preset": preset, "ceiling": lo, "measured": tried[lo],
-            "tried": tried}
+    return {"block": block, "preset": preset, "precision": precision, "ceiling": lo,
+            "measured": tried[lo], "tried": tried}
 
 
 def memory_bytes(eng: Engine) -> dict:

@@ -43,19 +43,22 @@ def host_builds(quick: bool) -> list:
 
 
 def this_build(quick: bool) -> dict:
-    """One voice and the 128-frame ceiling of the build numba targets in this process."""
+    """One voice and the 128-frame ceilings (float64 and float32 lanes) of the build numba
+    targets in this process."""
     from ..kernels import string_lanes as SL
     from . import benchmark as B
 
     triple, name, feats = _target.numba_target()
     voice = B.per_voice_cost(ROW_PRESET, ROW_RATE, seconds=0.5 if quick else 1.0,
                              repeats=3 if quick else 5)
-    ceiling = B.polyphony_ceiling(ROW_BLOCK, seconds=1.0 if quick else 1.5, repeats=3,
-                                  preset=ROW_PRESET)
-    return {"target": name, "lane_width": SL.LANES,
-            "fma": _target.vector_bits(triple, name, feats)[1],
-            "voice_ns": voice["ns_per_sample"], "ceiling_128": ceiling["ceiling"],
-            "p99_us": ceiling.get("measured", {}).get("p99_us")}
+    row = {"target": name, "lane_width": SL.LANES, "lane_width_f32": SL.LANES32,
+           "fma": _target.vector_bits(triple, name, feats)[1], "voice_ns": voice["ns_per_sample"]}
+    for precision, suffix in (("float64", ""), ("float32", "_f32")):
+        ceiling = B.polyphony_ceiling(ROW_BLOCK, seconds=1.0 if quick else 1.5, repeats=3,
+                                      preset=ROW_PRESET, precision=precision)
+        row["ceiling_128" + suffix] = ceiling["ceiling"]
+        row["p99_us" + suffix] = ceiling.get("measured", {}).get("p99_us")
+    return row
 
 
 def other_build(cpu: str, quick: bool, timeout_s: float = 900.0) -> dict:

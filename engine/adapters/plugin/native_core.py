@@ -141,7 +141,7 @@ def _engine_names():
 def _activated(inst, fs: float, max_block: int, max_events: int):
     from ...runtime.engine import Engine
 
-    e = Engine(inst)
+    e = Engine(inst, "float64")     # the core's kernels are built for float64 lanes
     e.activate(float(fs), max_block, UT_CHANNELS, max_events=max_events)
     return e
 
@@ -335,7 +335,7 @@ def bake(presets, rates=DEFAULT_RATES) -> Baked:
             per_rate.append(row)
         snaps.append(per_rate)
         from ...runtime.engine import Engine
-        gparams.append([float(x) for x in Engine(inst).gparam])
+        gparams.append([float(x) for x in Engine(inst, "float64").gparam])
         src = PR.resolve(name)
         info.append((inst.description, Path(src).read_text(encoding="utf-8")))
     if len(gparams[0]) != P.N_PARAMS:
