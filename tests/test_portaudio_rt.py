@@ -107,20 +107,22 @@ def _live_call(entry, state, out, dac_s, flags=0):
     return fn(None, out.ctypes.data, out.shape[0], ti.ctypes.data, flags, state.address)
 
 
-@pytest.mark.parametrize("nframes", [128, 37, 512])
-def test_live_period_is_engine_process(nframes):
+@pytest.mark.parametrize("nframes, precision", [(128, "float64"), (37, "float64"),
+                                               (512, "float64"), (128, "float32")])
+def test_live_period_is_engine_process(nframes, precision):
     """Periods through the C entry, not offline (the live path: posted rows, clock,
     time info, the interleaved buffer PortAudio hands over), equal Engine.process on the
     same events sample for sample -- also for periods longer than max_block -- and
-    every frame of every channel is written (the buffer starts as NaN)."""
+    every frame of every channel is written (the buffer starts as NaN). Also for an
+    engine with float32 lanes (its own callback)."""
     max_block = 128
-    ref_engine = Engine(_poly_instrument())
+    ref_engine = Engine(_poly_instrument(), precision)
     ref_engine.activate(48000.0, max_block, channels=2)
-    rt_engine = Engine(_poly_instrument())
+    rt_engine = Engine(_poly_instrument(), precision)
     rt_engine.activate(48000.0, max_block, channels=2)
     state = J.CallbackState(rt_engine)
     PR.bind_portaudio(state, 2, 48000.0)
-    entry = PR.entry_points()["process"]
+    entry = PR.entry_points(precision)["process"]
     keys = {0: (55, 62), 5: (67,), 9: (71, 74)}
     ref = np.zeros((nframes, 2), dtype=np.float32)
     heard = 0.0

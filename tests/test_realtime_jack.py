@@ -165,16 +165,18 @@ def test_callback_code_never_takes_the_gil():
     from numba import njit
 
     # The cached dispatcher hides its IR; compile the same function, same flags, uncached.
-    fresh = njit(**dict(J.CALLBACK, cache=False))(J._process.py_func)
-    fresh.compile(J.PROCESS_ARGS)
-    kernel_ir = fresh.inspect_llvm(J.PROCESS_ARGS)
-    assert "engine_process" in kernel_ir and "translate_bytes" in kernel_ir
-    assert "numba_gil_ensure" not in kernel_ir
-    assert N.python_api_calls(kernel_ir) == []
-    entries = J.entry_points()
-    for name, entry in entries.items():
-        assert "numba_gil_ensure" not in entry.llvm_ir, name
-        assert N.python_api_calls(entry.llvm_ir) == [], name
+    for process in (J._process, J._process32):          # float64 and float32 lanes
+        fresh = njit(**dict(J.CALLBACK, cache=False))(process.py_func)
+        fresh.compile(J.PROCESS_ARGS)
+        kernel_ir = fresh.inspect_llvm(J.PROCESS_ARGS)
+        assert "engine_process" in kernel_ir and "translate_bytes" in kernel_ir
+        assert "numba_gil_ensure" not in kernel_ir
+        assert N.python_api_calls(kernel_ir) == []
+    assert "<8 x float>" in kernel_ir or "<16 x float>" in kernel_ir or "<4 x float>" in kernel_ir
+    for precision in ("float64", "float32"):
+        for name, entry in J.entry_points(precision).items():
+            assert "numba_gil_ensure" not in entry.llvm_ir, name
+            assert N.python_api_calls(entry.llvm_ir) == [], name
     for name in ("_xrun", "_shutdown", "_silent"):
         f = njit(**dict(J.CALLBACK, cache=False))(getattr(J, name).py_func)
         f.compile(J.ARG_ONLY)
@@ -195,17 +197,20 @@ def _midi_schedule_offline():
     return msgs
 
 
-@pytest.mark.parametrize("nframes", [128, 37, 512])
-def test_offline_period_is_engine_process(nframes):
+@pytest.mark.parametrize("nframes, precision", [(128, "float64"), (37, "float64"),
+                                               (512, "float64"), (128, "float32"),
+                                               (512, "float32")])
+def test_offline_period_is_engine_process(nframes, precision):
     """One callback period (through the C entry, as JACK calls it) equals Engine.process
-    for the same MIDI, bit for bit -- also for periods longer than max_block (chunks)."""
+    for the same MIDI, bit for bit -- also for periods longer than max_block (chunks),
+    and for an engine with float32 lanes (its own callback)."""
     max_block = 128
-    ref_engine = Engine(_poly_instrument())
+    ref_engine = Engine(_poly_instrument(), precision)
     ref_engine.activate(48000.0, max_block, channels=2)
-    rt_engine = Engine(_poly_instrument())
+    rt_engine = Engine(_poly_instrument(), precision)
     rt_engine.activate(48000.0, max_block, channels=2)
     state = J.CallbackState(rt_engine)
-    entry = J.entry_points()["process"]
+    entry = J.entry_points(precision)["process"]
     translator = MidiTranslator(DEFAULT_MAPPINGS)
     schedule = _midi_schedule_offline()
     events = EventBuffer()

@@ -52,6 +52,7 @@ import logging
 
 import numpy as np
 from numba import carray, njit, types
+from numba.extending import overload
 
 from ..runtime import events as E
 from ..errors import DeviceError, ParameterError
@@ -136,13 +137,34 @@ def _push_row(events, n, ctr, kind, channel):
     return n + 1
 
 
+def _lanes(tab, marker):
+    """The engine's modal lanes from the table, of ``marker``'s float type (compiled only)."""
+    raise NotImplementedError
+
+
+@overload(_lanes, jit_options=dict(nogil=True, error_model="numpy"))
+def _lanes_view(tab, marker):
+    dtype = np.float32 if marker == types.float32 else np.float64
+
+    def view(tab, marker):
+        return carray(N.voidptr(tab[S_LANES]), (tab[S_LANES + 1], tab[S_LANES + 2]), dtype)
+    return view
+
+
+# Which precision a callback is compiled for: the float type of this scalar, passed
+# down to _run_engine, picks the engine's float64 or float32 lanes kernels.
+F64_LANES = np.float64(0.0)
+F32_LANES = np.float32(0.0)
+
+
 @njit(**KERNEL)
-def _run_engine(tab, frames, out, events, n_events):
-    """engine_block.engine_process on the engine's arrays (the same call as Engine.process)."""
+def _run_engine(tab, frames, out, events, n_events, marker):
+    """engine_block.engine_process on the engine's arrays (the same call as Engine.process);
+    ``marker``'s type is the lanes' (F64_LANES or F32_LANES)."""
     fconst = _f64_1(tab, S_FCONST)
     EB.engine_process(
         frames, out, events, n_events, _i64_1(tab, S_ORDER), _f64_2(tab, S_PHYS),
-        _f64_3(tab, S_COEF), _f64_2(tab, S_LANES), _i64_2(tab, S_LANE_I),
+        _f64_3(tab, S_COEF), _lanes(tab, marker), _i64_2(tab, S_LANE_I),
         _f64_2(tab, S_LANE_F), _i64_2(tab, S_IST), _f64_2(tab, S_FST),
         _f64_2(tab, S_CTL), _f64_2(tab, S_TGT), _f64_1(tab, S_ALPHA),
         _f64_2(tab, S_BODY_LANES), fconst[FC_BODY_SCALE], fconst[FC_BRIDGE_SCALE],
@@ -351,7 +373,7 @@ def _offline_midi(tab, ctr, events, n_ev):
 
 
 @helper
-def _render_period(tab, ctr, n, events, n_ev, stage, offline, interleaved):
+def _render_period(tab, ctr, n, events, n_ev, stage, offline, interleaved, marker):
     """[audio-thread] Run the engine over the period's ``n`` frames and fill the whole
     output: the offline buffer, else the interleaved float32 buffer at address
     ``interleaved`` (n x T_N_OUT, PortAudio), else (0) every JACK output port.
@@ -388,7 +410,7 @@ def _render_period(tab, ctr, n, events, n_ev, stage, offline, interleaved):
                 for c in range(out.shape[1]):
                     out[i, c] = 0.0
         else:
-            _run_engine(tab, frames, out, chunk, k)
+            _run_engine(tab, frames, out, chunk, k, marker)
         if stage == 1:               # fade to silence over this period: no click at stop
             for i in range(frames):
                 g = np.float32(1.0 - (start + i + 1) / n)
@@ -421,7 +443,20 @@ def _render_period(tab, ctr, n, events, n_ev, stage, offline, interleaved):
 
 @njit(**CALLBACK)
 def _process(nframes, arg):
-    """[audio-thread] JACK's process callback: one period in, every port buffer filled."""
+    """[audio-thread] JACK's process callback, float64 lanes."""
+    return _jack_period(nframes, arg, np.float64(0.0))
+
+
+@njit(**CALLBACK)
+def _process32(nframes, arg):
+    """[audio-thread] JACK's process callback, float32 lanes."""
+    return _jack_period(nframes, arg, np.float32(0.0))
+
+
+@helper
+def _jack_period(nframes, arg, marker):
+    """[audio-thread] One JACK period in, every port buffer filled (``marker``: the
+    lanes' float type)."""
     tab = carray(arg, (TABLE_SIZE,), np.int64)
     ctr = _i64_1(tab, S_CTR)
     offline = ctr[C_OFFLINE] != 0
@@ -484,7 +519,7 @@ def _process(nframes, arg):
         _sort_rows(events, ring_lo, n_ev)
 
     # Audio: the engine in chunks of at most max_block, into every port buffer.
-    _render_period(tab, ctr, n, events, n_ev, stage, offline, 0)
+    _render_period(tab, ctr, n, events, n_ev, stage, offline, 0, marker)
 
     # Timing: this period's duration into the ring.
     if not offline:
@@ -549,10 +584,6 @@ class CallbackState:
     def __init__(self, engine, *, mappings=None, max_events: int | None = None):
         if not engine.active:
             raise ParameterError("the engine is not active; activate() it first")
-        if engine.lanes.dtype != np.float64:
-            raise ParameterError(f"precision {engine.precision} runs offline only (Engine.process,"
-                                 f" render); the real-time callback is compiled for float64 "
-                                 f"lanes: use precision float64")
         inst = engine.instrument
         self.engine = engine
         self.tstate, self.tfloat, self.maps = midi_rt.build_translator(
@@ -586,6 +617,8 @@ class CallbackState:
         self._arrays = {}
         for name, dtype, ndim in ARRAYS:
             arr = getattr(engine, name) if name in ENGINE_ARRAYS else getattr(self, name)
+            if name == "lanes":
+                dtype = engine.lane_dtype   # float64, or float32 (its own callback)
             if arr.dtype != dtype or arr.ndim != ndim or not arr.flags.c_contiguous:
                 raise ParameterError(f"callback array {name}: {arr.dtype} {arr.ndim}-d "
                                      f"{'C' if arr.flags.c_contiguous else 'strided'}; "
@@ -666,27 +699,39 @@ class CallbackState:
 
 
 _ENTRIES: dict = {}
+_PROCESS = {"float64": (_process, "undertone_jack_process"),
+            "float32": (_process32, "undertone_jack_process_f32")}
 
 
-def entry_points() -> dict:
+def entry_points(precision: str = "float64") -> dict:
     """[main-thread] The C entries of the callbacks, compiled (or loaded) once per process.
 
-    Keys: "process" int(uint32_t, void*), "xrun" int(void*), "shutdown" void(void*),
-    "silent" void(const char*) (libjack's error and info function while running).
+    Keys: "process" int(uint32_t, void*) for an engine of ``precision`` (its lanes'
+    float type), "xrun" int(void*), "shutdown" void(void*), "silent" void(const
+    char*) (libjack's error and info function while running).
     """
-    if not _ENTRIES:
-        _ENTRIES["process"] = N.CEntryPoint(_process, PROCESS_ARGS, "undertone_jack_process")
-        _ENTRIES["xrun"] = N.CEntryPoint(_xrun, ARG_ONLY, "undertone_jack_xrun")
-        _ENTRIES["shutdown"] = N.CEntryPoint(_shutdown, ARG_ONLY, "undertone_jack_shutdown",
-                                             void_return=True)
-        _ENTRIES["silent"] = N.CEntryPoint(_silent, ARG_ONLY, "undertone_jack_silent",
+    if precision not in _ENTRIES:
+        fn, name = _PROCESS[precision]
+        _ENTRIES[precision] = dict(common_entries(), process=N.CEntryPoint(fn, PROCESS_ARGS,
+                                                                            name))
+    return _ENTRIES[precision]
+
+
+def common_entries() -> dict:
+    if "common" not in _ENTRIES:
+        common = {}
+        common["xrun"] = N.CEntryPoint(_xrun, ARG_ONLY, "undertone_jack_xrun")
+        common["shutdown"] = N.CEntryPoint(_shutdown, ARG_ONLY, "undertone_jack_shutdown",
                                            void_return=True)
+        common["silent"] = N.CEntryPoint(_silent, ARG_ONLY, "undertone_jack_silent",
+                                         void_return=True)
         # the main-thread side of the post ring, compiled before the audio starts
         _post.compile((types.int64[::1], types.float64[:, ::1], types.float64[:, ::1],
                        types.int64))
         _mring_push.compile((types.int64[::1], types.int64[:, ::1], types.uint8[:, ::1],
                              types.int64, types.uint8[::1], types.int64))
-    return _ENTRIES
+        _ENTRIES["common"] = common
+    return _ENTRIES["common"]
 
 
 class JackStream(CallbackStream):
@@ -793,7 +838,7 @@ class JackStream(CallbackStream):
             raise DeviceError("this JACK stream is closed; open a new JackStream")
         if self._started:
             return
-        entries = entry_points()
+        entries = entry_points(self.engine.precision)
         self._entries = entries
         # Lock every page of the process in memory: a page fault in the callback
         # (a page swapped out or being compacted) stalls it for milliseconds.

@@ -59,6 +59,7 @@ from numba import carray, njit, types
 
 from ..errors import DeviceError, ParameterError
 from ..kernels import midi_kernel as MK
+from ..kernels._flags import helper
 from ..runtime import events as E
 from . import _native as N
 from . import _portaudio as P
@@ -89,7 +90,20 @@ US_PER_S = 1_000_000
 
 @njit(**J.CALLBACK)
 def _pa_process(inp, outp, frames, time_info, flags, arg):
-    """[audio-thread] PortAudio's stream callback: ``frames`` interleaved frames filled."""
+    """[audio-thread] PortAudio's stream callback, float64 lanes."""
+    return _pa_period(outp, frames, time_info, flags, arg, np.float64(0.0))
+
+
+@njit(**J.CALLBACK)
+def _pa_process32(inp, outp, frames, time_info, flags, arg):
+    """[audio-thread] PortAudio's stream callback, float32 lanes."""
+    return _pa_period(outp, frames, time_info, flags, arg, np.float32(0.0))
+
+
+@helper
+def _pa_period(outp, frames, time_info, flags, arg, marker):
+    """[audio-thread] ``frames`` interleaved frames filled (``marker``: the lanes' float
+    type)."""
     tab = carray(arg, (J.TABLE_SIZE,), np.int64)
     ctr = J._i64_1(tab, J.S_CTR)
     offline = ctr[J.C_OFFLINE] != 0
@@ -131,7 +145,7 @@ def _pa_process(inp, outp, frames, time_info, flags, arg):
         n_ev = J._offline_midi(tab, ctr, events, n_ev)
     else:
         n_ev = J._ring_period(tab, ctr, events, n_ev, n, now_ns)
-    J._render_period(tab, ctr, n, events, n_ev, stage, offline, N.address_of(outp))
+    J._render_period(tab, ctr, n, events, n_ev, stage, offline, N.address_of(outp), marker)
 
     if not offline:
         dt = J._clock_ns(tab) // NS_PER_US - t0
@@ -153,18 +167,23 @@ def _pa_finished(arg):
 
 
 _ENTRIES: dict = {}
+_PROCESS = {"float64": (_pa_process, "undertone_pa_process"),
+            "float32": (_pa_process32, "undertone_pa_process_f32")}
 
 
-def entry_points() -> dict:
-    """[main-thread] The C entries, compiled (or loaded) once per process:
-    "process" (a PaStreamCallback) and "finished" (a PaStreamFinishedCallback)."""
-    if not _ENTRIES:
-        J.entry_points()              # the post ring's main-thread side
-        _ENTRIES["process"] = N.CEntryPoint(_pa_process, PA_PROCESS_ARGS,
-                                            "undertone_pa_process")
-        _ENTRIES["finished"] = N.CEntryPoint(_pa_finished, PA_FINISHED_ARGS,
-                                             "undertone_pa_finished", void_return=True)
-    return _ENTRIES
+def entry_points(precision: str = "float64") -> dict:
+    """[main-thread] The C entries, compiled (or loaded) once per process: "process" (a
+    PaStreamCallback for an engine of ``precision``) and "finished" (a
+    PaStreamFinishedCallback)."""
+    if precision not in _ENTRIES:
+        J.common_entries()              # the post ring's main-thread side
+        if "finished" not in _ENTRIES:
+            _ENTRIES["finished"] = N.CEntryPoint(_pa_finished, PA_FINISHED_ARGS,
+                                                 "undertone_pa_finished", void_return=True)
+        fn, name = _PROCESS[precision]
+        _ENTRIES[precision] = {"process": N.CEntryPoint(fn, PA_PROCESS_ARGS, name),
+                               "finished": _ENTRIES["finished"]}
+    return _ENTRIES[precision]
 
 
 def bind_portaudio(state: J.CallbackState, channels: int, sample_rate_hz: float) -> None:
@@ -232,7 +251,7 @@ class PortAudioStream(CallbackStream):
             raise DeviceError("this PortAudio stream is closed; open a new PortAudioStream")
         if self._started:
             return
-        entries = entry_points()
+        entries = entry_points(self.engine.precision)
         self._entries = entries
         N.lock_memory()
         warm = min(self.block_size, self.state.oout.shape[0])
@@ -367,7 +386,7 @@ def run_offline(state: J.CallbackState, nframes: int, midi=()) -> np.ndarray:
     state.ctr[J.C_OFFLINE_MIDI] = len(midi)
     state.ctr[J.C_OFFLINE] = 1
     try:
-        fn = PA_CALLBACK(entry_points()["process"].address)
+        fn = PA_CALLBACK(entry_points(state.engine.precision)["process"].address)
         fn(None, None, nframes, None, 0, state.address)
     finally:
         state.ctr[J.C_OFFLINE] = 0
