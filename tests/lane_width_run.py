@@ -22,6 +22,9 @@ SECONDS = 1.2
 CASES = (("violin", (55, 64, 71, 79)),
          ("kimura-octave", (55,)),
          ("poly-pad", (43, 50, 55, 59, 62)))
+# ... and with float32 lanes (chunks twice as wide), stored as "f32-<preset>/..."
+F32_CASES = (("violin", (55, 64, 71, 79)),
+             ("kimura-octave", (55,)))
 
 
 def play(name: str, keys, precision: str = "float64", fs: float = FS) -> dict:
@@ -57,6 +60,9 @@ def run_all() -> dict:
     for name, keys in CASES:
         for field, value in play(name, keys).items():
             result[f"{name}/{field}"] = value
+    for name, keys in F32_CASES:
+        for field, value in play(name, keys, "float32").items():
+            result[f"f32-{name}/{field}"] = value
     return result
 
 

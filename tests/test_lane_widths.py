@@ -120,6 +120,26 @@ def test_same_regimes_and_pitches_at_every_width(runs, cpu, case, keys):
 
 
 @x86_only
+@pytest.mark.parametrize("cpu, lanes", TARGETS)
+@pytest.mark.parametrize("case, keys", W.F32_CASES)
+def test_float32_lanes_keep_regimes_and_pitches_at_every_width(runs, cpu, lanes, case, keys):
+    """float32 lanes at twice each target's width (4 strings a chunk on SSE2, without FMA;
+    8 on AVX2). Rounding differs in float32 between FMA and not, so the comparison is by
+    regime and period, over the whole second."""
+    assert int(runs[cpu][f"f32-{case}/lanes"]) == 2 * lanes
+    labels = []
+    for i, key in enumerate(keys):
+        f0 = 440.0 * 2.0 ** ((key - 69) / 12)
+        found = [A.classify(r[f"f32-{case}/vel"][i], r[f"f32-{case}/stick"][i], W.FS, f0)
+                 for r in (runs["native"], runs[cpu])]
+        assert found[0].label == found[1].label, (key, found)
+        cents = 1200 * np.log2(found[0].period_s / found[1].period_s)
+        assert abs(cents) < 0.1, (key, cents)
+        labels.append(found[0].label)
+    assert labels == (["ALF-2"] if case == "kimura-octave" else ["Helmholtz"] * 4)
+
+
+@x86_only
 def test_lanes_kernel_matches_the_one_string_kernel_at_width_2():
     """tests/test_lanes.py (every comparison of the lanes kernel with string_modal) on the
     SSE2 build, where a chunk is two strings and multiply-adds are not fused."""
