@@ -100,10 +100,9 @@ def test_same_bow_velocities_at_every_width(runs, cpu, case):
     assert np.all(err < 1e-9), err                                    # m/s
 
 
-@x86_only
-@pytest.mark.parametrize("cpu", [c for c, _ in TARGETS])
-@pytest.mark.parametrize("case, keys", W.CASES)
-def test_same_regimes_and_pitches_at_every_width(runs, cpu, case, keys):
+def _same_regimes(runs, cpu, case, keys) -> list:
+    """Each key's regime and period here and on ``cpu``'s build: the same label, the
+    periods within 0.1 cent. Returns the labels."""
     labels = []
     for i, key in enumerate(keys):
         f0 = 440.0 * 2.0 ** ((key - 69) / 12)
@@ -113,6 +112,14 @@ def test_same_regimes_and_pitches_at_every_width(runs, cpu, case, keys):
         cents = 1200 * np.log2(found[0].period_s / found[1].period_s)
         assert abs(cents) < 0.1, (key, cents)
         labels.append(found[0].label)
+    return labels
+
+
+@x86_only
+@pytest.mark.parametrize("cpu", [c for c, _ in TARGETS])
+@pytest.mark.parametrize("case, keys", W.CASES)
+def test_same_regimes_and_pitches_at_every_width(runs, cpu, case, keys):
+    labels = _same_regimes(runs, cpu, case, keys)
     if case == "kimura-octave":
         assert labels == ["ALF-2"]
     if case == "violin":
@@ -127,15 +134,7 @@ def test_float32_lanes_keep_regimes_and_pitches_at_every_width(runs, cpu, lanes,
     8 on AVX2). Rounding differs in float32 between FMA and not, so the comparison is by
     regime and period, over the whole second."""
     assert int(runs[cpu][f"f32-{case}/lanes"]) == 2 * lanes
-    labels = []
-    for i, key in enumerate(keys):
-        f0 = 440.0 * 2.0 ** ((key - 69) / 12)
-        found = [A.classify(r[f"f32-{case}/vel"][i], r[f"f32-{case}/stick"][i], W.FS, f0)
-                 for r in (runs["native"], runs[cpu])]
-        assert found[0].label == found[1].label, (key, found)
-        cents = 1200 * np.log2(found[0].period_s / found[1].period_s)
-        assert abs(cents) < 0.1, (key, cents)
-        labels.append(found[0].label)
+    labels = _same_regimes(runs, cpu, f"f32-{case}", keys)
     assert labels == (["ALF-2"] if case == "kimura-octave" else ["Helmholtz"] * 4)
 
 
