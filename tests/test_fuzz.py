@@ -52,12 +52,13 @@ _ENGINES: dict = {}
 _PRESET_PARAMS: dict = {}       # id(engine) -> its parameters as the preset sets them
 
 
-def engine(name: str, rate: float) -> Engine:
-    """One active engine per preset and rate, shared by the tests (activate compiles or
-    loads the kernels once per process; later engines only allocate)."""
-    key = (name, rate)
+def engine(name: str, rate: float, precision: str = "float64") -> Engine:
+    """One active engine per preset, rate and lanes precision, shared by the tests
+    (activate compiles or loads the kernels once per process; later engines only
+    allocate)."""
+    key = (name, rate, precision)
     if key not in _ENGINES:
-        e = Engine(presets.load_instrument(name))
+        e = Engine(presets.load_instrument(name), precision)
         e.activate(rate, MAX_BLOCK, CHANNELS)
         _PRESET_PARAMS[id(e)] = e.params()
         _ENGINES[key] = e
@@ -101,7 +102,8 @@ def play_note(e: Engine):
 
 def state_is_clean(e: Engine) -> bool:
     """No infinite value anywhere and no NaN but the 'not set' of channel and note values."""
-    finite = all(np.all(np.isfinite(a)) for a in (e.gparam, e.tgt, e.ctl, e.vflt, e.fst))
+    finite = all(np.all(np.isfinite(a)) for a in (e.gparam, e.tgt, e.ctl, e.vflt, e.fst,
+                                                   e.lanes))
     unset_or_finite = all(np.all(np.isnan(a) | np.isfinite(a)) for a in (e.chparam, e.vparam))
     return finite and unset_or_finite
 
@@ -320,7 +322,17 @@ class Stream:
 @pytest.mark.parametrize("rate", RATES)
 @pytest.mark.parametrize("name", PRESETS)
 def test_host_streams_never_poison_the_engine(name, rate):
-    e = engine(name, rate)
+    _fuzz(engine(name, rate), name, rate)
+
+
+@pytest.mark.parametrize("name", PRESETS)
+def test_host_streams_never_poison_a_float32_engine(name):
+    """The same streams into an engine with float32 lanes (its own denormal floor and
+    recursion), at 96 kHz where float32 is tightest of the rates fuzzed."""
+    _fuzz(engine(name, 96000.0, "float32"), name, 96000.0)
+
+
+def _fuzz(e: Engine, name: str, rate: float) -> None:
     ref_db, ref_pitch = reference_note(e)
     out = np.zeros((MAX_BLOCK, CHANNELS), dtype=np.float32)
     ev = EventBuffer(64)
