@@ -54,6 +54,9 @@ R_W = 5
 ROWS = 6
 # float32 modal states below this are flushed (its DENORMAL_FLOOR: 1e-200 is 0 there).
 DENORMAL_FLOOR32 = 1e-30
+# ... and a float32 chunk's friction kicks below this (N, some 400 dB under playing
+# forces) are not added: see modal_pass.
+KICK_FLOOR32_N = 1e-20
 
 
 def width_of(dtype) -> int:
@@ -251,7 +254,13 @@ def modal_pass(typingctx, n_groups, lanes, x_off, par, lane_f, kick_off, acc_off
             sums.append(slot)
         kick = builder.load(at64(fd, k_off), align=8)
         if single:
+            # A fading bow force (its one-pole smoother only approaches 0) keeps kicking:
+            # kick x phi of a mode near a node of the bow point lands below float32's
+            # normal range every sample, and the tick's flush cannot keep up.
             kick = builder.fptrunc(kick, vec)
+            fabs = _unary(builder, vec, "fabs")
+            tiny = builder.fcmp_ordered("<", fabs(kick), _splat(vec, KICK_FLOOR32_N))
+            kick = builder.select(tiny, _splat(vec, 0.0), kick)
         cur = builder.mul(parity, const(width))
         old = builder.mul(builder.sub(const(1), parity), const(width))
         with cgutils.for_range(builder, n) as loop:
