@@ -36,6 +36,7 @@ import time
 from pathlib import Path
 
 from ..engine.model import presets
+from ..engine.model.instrument import PRECISIONS
 from ..engine.adapters.audiofile import atomic_path, check_output_path
 from ..engine.errors import DeviceError, ParameterError
 
@@ -67,6 +68,9 @@ def register(sub) -> None:
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     p.add_argument("--stats", metavar="FILE.json", help="write callback statistics on exit")
     p.add_argument("--client-name", default="undertone", help="JACK client name")
+    p.add_argument("--precision", choices=PRECISIONS, default=None,
+                   help="the engine's modal lanes, float64 or float32 (twice the strings per "
+                        "vector; default: the preset's, else float64)")
     p.set_defaults(func=run)
 
 
@@ -108,7 +112,7 @@ def run(args) -> int:
     devices = preflight(args, jack=probe)            # before anything compiles
     from ..engine.runtime.engine import Engine
 
-    engine = Engine(instrument)
+    engine = Engine(instrument, args.precision)
     stop = threading.Event()
     previous = signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())

@@ -9,6 +9,7 @@ import sys
 from ..engine.runtime import gesture as G
 from ..engine.model import params as P
 from ..engine.model import presets
+from ..engine.model.instrument import PRECISIONS
 from ..engine.model.library import find_demo
 from ..engine.runtime import render as R
 from ..engine.adapters import audiofile
@@ -65,6 +66,9 @@ def register(sub) -> None:
                    help="MIDI: longest ring-out after the song's end (its last event or "
                         "end_of_track, whichever is later; default 5 s); the render stops "
                         "earlier, once the output has stayed below -90 dBFS for 100 ms")
+    p.add_argument("--precision", choices=PRECISIONS, default=None,
+                   help="MIDI: the engine's modal lanes, float64 or float32 (twice the "
+                        "strings per vector; default: the preset's, else float64)")
     p.add_argument("--quiet", action="store_true", help="no progress bar, no report")
     p.add_argument("-o", dest="out", required=True, metavar="OUT.wav",
                    help="output file (.wav or .flac)")
@@ -75,6 +79,9 @@ def run(args) -> int:
     audiofile.check_output_path(args.out)
     if args.song:
         return _run_midi(args)
+    if args.precision is not None:
+        raise ParameterError("--precision is for a MIDI file (the engine); constant bowing "
+                             "and gestures render through the float64 one-string kernel")
     if args.probe:
         audiofile.check_output_path(args.probe, {".npz": "NPZ"})
     if args.float32 and args.out.lower().endswith(".flac"):
@@ -124,7 +131,8 @@ def _run_midi(args) -> int:
         rendered = render_midi(instrument, _shipped(args.song), sample_rate_hz=rate,
                                block_size=args.block_size,
                                tail_s=DEFAULT_TAIL_S if args.tail is None else args.tail,
-                               progress=bar.update, probe=bool(args.probe))
+                               progress=bar.update, probe=bool(args.probe),
+                               precision=args.precision)
     finally:
         bar.close()
     audio, probe = rendered if args.probe else (rendered, None)

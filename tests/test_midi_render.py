@@ -329,6 +329,27 @@ def test_cli_render_does_not_depend_on_the_block_size(ring_song, ring_renders, t
     assert np.array_equal(outs[0], ring_renders[1][0][:, 0])      # the default tail: 5 s
 
 
+def test_cli_render_runs_the_engine_at_the_precision_asked(ring_song, ring_renders, violin,
+                                                          tmp_path):
+    """--precision float32: the samples of an engine with float32 lanes, which are not the
+    float64 engine's but as loud; --precision with constant bowing is refused."""
+    import soundfile as sf
+
+    out = tmp_path / "ring32.wav"
+    proc = undertone("render", ring_song, "-o", str(out), "--preset", "violin",
+                     "--precision", "float32", "--float32", "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    got = sf.read(str(out), dtype="float32")[0]
+    assert np.array_equal(got, render_midi(violin, ring_song, precision="float32")[:, 0])
+    ref = ring_renders[1][0][:, 0]
+    assert got.shape == ref.shape and not np.array_equal(got, ref)
+    assert abs(20 * np.log10(np.sqrt(np.mean(got ** 2)) / np.sqrt(np.mean(ref ** 2)))) < 0.1
+    bad = undertone("render", "--preset", "violin-g", "--precision", "float32",
+                    "-o", str(tmp_path / "x.wav"))
+    assert bad.returncode == 2 and "--precision is for a MIDI file" in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1 and not (tmp_path / "x.wav").exists()
+
+
 @pytest.mark.parametrize("damage", ["truncate", "garbage"])
 def test_corrupt_midi_is_a_clean_error(song, tmp_path, damage):
     data = open(song, "rb").read()

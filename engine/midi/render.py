@@ -93,7 +93,8 @@ class _RingOut:
 
 def render_midi(instrument: Instrument, path: str, *, sample_rate_hz: float = 48000.0,
                 block_size: int = 128, tail_s: float = DEFAULT_TAIL_S, channels: int = 1,
-                progress=None, engine: Engine | None = None, probe: bool = False):
+                progress=None, engine: Engine | None = None, probe: bool = False,
+                precision: str | None = None):
     """Render a Standard MIDI File; returns float32 samples (frames x channels).
 
     The result lasts from 0 to the song's end (its last message or its
@@ -108,13 +109,15 @@ def render_midi(instrument: Instrument, path: str, *, sample_rate_hz: float = 48
     MIDI key per frame (``key``, -1 while idle; every frame of an engine call
     gets the key at the call's end, so a note's start and end are exact only
     with ``block_size=1``): what a researcher measures a performance by.
+    ``precision``: the engine's modal lanes (Engine's argument; default the
+    instrument's).
     """
     if not (0.0 <= tail_s <= MAX_TAIL_S):
         raise ParameterError(f"tail {tail_s:g} s is out of range; allowed 0 .. {MAX_TAIL_S:g} s")
     song = midifile.load(path)
     offsets = midifile.sample_offsets(song, sample_rate_hz)
     if engine is None:
-        engine = Engine(instrument)
+        engine = Engine(instrument, precision)
         engine.activate(sample_rate_hz, block_size, channels)
     engine.reset()
     translator = translator_for(instrument)
