@@ -4,7 +4,9 @@ A test marked ``live`` measures real-time behaviour against JACK's dummy driver
 (callback counts, xruns beside jack_simple_client, latencies, sample-exact
 recordings). On a shared VM the driver itself sometimes wakes late for seconds on
 end (steal time): CI once logged 149 late wake-ups of the driver in 20 s where a
-quiet run logs 2-4. No client, JACK's own C example included, keeps time then.
+quiet run logs 2-4. No client, JACK's own C example included, keeps time then. A
+milder spell does it too: in a clean-clone CI of 2026-12-17 the driver woke late 17
+times during the 20 s jalv test and jack_simple_client missed 20 periods.
 
 The driver's late wake-ups ("JackTimedDriver::Process XRun" in the server's log)
 happen before any client runs, so they measure the machine, not the engine. When
@@ -24,7 +26,9 @@ from _pytest.runner import runtestprotocol
 
 from .jackd import JackServer, _external_log
 
-NOISY_PER_S = 1.0        # the driver's late wake-ups per second (quiet: about 0.1-0.2)
+# The driver's late wake-ups per second above which a failure may be the machine's:
+# a quiet run has about 0.1-0.2 (2-4 in 20 s), so 0.5 is 2.5x the quiet maximum.
+NOISY_PER_S = 0.5
 
 _reruns: list[str] = []
 
