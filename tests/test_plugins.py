@@ -800,13 +800,25 @@ def test_jalv_live_plays_the_engines_notes_at_pitch(built, jack_server, tmp_path
                         f0)
              for _, key, _ in LIVE_NOTES for f0 in [440.0 * 2 ** ((key - 69) / 12)]}
         key = min(c, key=lambda k: abs(c[k]) if np.isfinite(c[k]) else np.inf)
-        phase = (o - grid) % window
         seg = x[o:end]
-        ref = engine_render("violin", phase + seg.size,
-                            [(phase, ("midi", bytes((0x90, key, LIVE_VELOCITY)))),
-                             (phase + length, ("midi", bytes((0x80, key, 0))))])
-        assert not ref[:phase].any()
-        notes.append((o / fs, key, c[key], max_diff(seg, ref[phase:]) / LSB24))
+        # An xrun of jalv's drops or repeats a period of its engine's clock against the
+        # recording, and so moves the idle grid of every later note by a period. In a CI
+        # run of 2026-12-17 jalv had 2 xruns and 3 of 5 notes were 10-14 LSB off at their
+        # tails' end: two of them were the Engine's sample for sample on the grid moved by
+        # 2 periods, the third the note an xrun fell in. So a note is also compared on
+        # the grid moved by up to as many periods as there were xruns (4 at most); it is
+        # exact only if it matches sample for sample on one of them.
+        diffs = []
+        for k in sorted(range(-min(spoiled, 4), min(spoiled, 4) + 1), key=abs):
+            phase = (o - grid + k * PERIOD) % window
+            ref = engine_render("violin", phase + seg.size,
+                                [(phase, ("midi", bytes((0x90, key, LIVE_VELOCITY)))),
+                                 (phase + length, ("midi", bytes((0x80, key, 0))))])
+            assert not ref[:phase].any()
+            diffs.append(max_diff(seg, ref[phase:]) / LSB24)
+            if diffs[-1] <= 2.0:
+                break
+        notes.append((o / fs, key, c[key], min(diffs)))
     keys = sorted({k for _, k, _, _ in notes})
     shown = [(round(t, 3), k, round(float(c), 3), round(d, 2)) for t, k, c, d in notes]
     print(f"\n[plugins] jalv live {LIVE_S:.0f} s ({wall:.1f} s wall): notes (s, key, cents, "
