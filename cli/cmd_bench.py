@@ -24,7 +24,9 @@ ISSUE11_CEILING_PRESET = "violin"     # poly copies of its G string: player bowi
 def register(sub) -> None:
     p = sub.add_parser("bench", help="measure per-voice cost, block times, polyphony, start-up")
     p.add_argument("--quick", action="store_true",
-                   help="one voice, the 128-frame polyphony ceiling and warm start (< 1 min)")
+                   help="one voice, the 128-frame polyphony ceiling, the C reference, the "
+                        "host's and the AVX2 build with float64 and float32 lanes, warm and "
+                        "cold start (about 100 s on a 2-core VM)")
     p.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     p.add_argument("--markdown", metavar="FILE", help="also write the figures as markdown")
     p.set_defaults(func=run)
