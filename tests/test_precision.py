@@ -174,47 +174,66 @@ def test_precision_is_a_preset_field(tmp_path):
         presets.load_instrument(str(path))
 
 
+class _HeldWithoutForce:
+    """violin-e (fixed bowing: the raw SI controls, so a bow force of 0 N takes the bow's
+    grip off) bowed for 0.2 s, then held with the force at 0: the string decays for ever
+    (no release, so the idle check never silences it) while the force's one-pole
+    smoother only approaches 0 N."""
+
+    def __init__(self, precision):
+        import dataclasses
+        from undertone.engine.model import params as P
+        from undertone.engine.model import presets
+        from undertone.engine.runtime.engine import Engine
+        from undertone.engine.runtime.events import EventBuffer
+
+        inst = dataclasses.replace(presets.load_instrument("violin-e"), precision=precision)
+        self.eng = eng = Engine(inst)
+        eng.activate(48000.0, 256, 1)
+        self.out = np.zeros((256, 1), dtype=np.float32)
+        ev = EventBuffer()
+        ev.note_on(0, 76, 0.8)
+        eng.process(self.out, ev)
+        for _ in range(40):
+            eng.process(self.out, None)
+        assert np.max(np.abs(eng.lanes)) > 1e-9                  # it was really bowed
+        ev.clear()
+        ev.param(0, P.BOW_FORCE, 0.0)
+        eng.process(self.out, ev)
+        self.states = np.zeros(eng.lanes.shape, dtype=bool)
+        for j in range(eng.lanes.shape[1] // SL.mode_stride(eng.lane_width)):
+            base = j * SL.mode_stride(eng.lane_width)
+            self.states[:, base:base + 2 * eng.lane_width] = True   # the state rows of mode j
+        self.tiny = np.finfo(eng.lanes.dtype).tiny
+
+    def no_subnormals(self, blocks):
+        for b in range(blocks):
+            self.eng.process(self.out, None)
+            x = np.abs(self.eng.lanes[self.states])
+            assert not np.any((x > 0) & (x < self.tiny)), \
+                f"{self.eng.precision} subnormal modal states after {b + 1} blocks"
+
+
 def test_float32_lanes_decay_to_exact_zero_not_subnormals():
-    """A held string with no bow force decays forever (no release, so the idle check
-    never silences it). Its float32 modes must be flushed at DENORMAL_FLOOR32, never
-    crawl through float32 subnormals (below 1.2e-38: ~85x slower), and reach 0."""
-    import dataclasses
-    from undertone.engine.model import params as P
-    from undertone.engine.model import presets
-    from undertone.engine.runtime.engine import Engine
-    from undertone.engine.runtime.events import EventBuffer
-
-    # fixed bowing: the raw SI controls, so a bow force of 0 N takes the bow's grip off
-    inst = dataclasses.replace(presets.load_instrument("violin-e"), precision="float32")
-    eng = Engine(inst)
-    eng.activate(48000.0, 256, 1)
-    out = np.zeros((256, 1), dtype=np.float32)
-    ev = EventBuffer()
-    ev.note_on(0, 76, 0.8)
-    eng.process(out, ev)
-    for _ in range(40):
-        eng.process(out, None)
-    assert np.max(np.abs(eng.lanes)) > 1e-9                  # it was really bowed
-    ev.clear()
-    ev.param(0, P.BOW_FORCE, 0.0)
-    eng.process(out, ev)
-    states = np.zeros(eng.lanes.shape, dtype=bool)
-    for j in range(eng.lanes.shape[1] // SL.mode_stride(eng.lane_width)):
-        base = j * SL.mode_stride(eng.lane_width)
-        states[:, base:base + 2 * eng.lane_width] = True      # rows q and d of mode j
-    tiny = np.finfo(np.float32).tiny
-
-    def no_subnormals(blocks):
-        for _ in range(blocks):
-            eng.process(out, None)
-            x = np.abs(eng.lanes[states])
-            assert not np.any((x > 0) & (x < tiny)), "float32 subnormal modal states"
-
+    """The float32 modes of a string held with no bow force are flushed at
+    DENORMAL_FLOOR32, never crawl through float32 subnormals (below 1.2e-38: ~85x
+    slower), and reach 0."""
+    held = _HeldWithoutForce("float32")
+    eng, states = held.eng, held.states
     # 0.5 s: the force's smoother fades through 1e-30 N and below (a fast mode, long
     # decayed, is still driven by it) ...
-    no_subnormals(100)
+    held.no_subnormals(100)
     # ... then the decay is skipped to just above the flush floor (3e-30 at most)
     eng.lanes[states] *= np.float32(3e-30 / np.max(np.abs(eng.lanes[states])))
-    no_subnormals(400)
+    held.no_subnormals(400)
     left = eng.lanes[states][eng.lanes[states] != 0]
     assert eng.sounding_voices() == 1 and left.size == 0, (left.size, np.abs(left).max())
+
+
+@pytest.mark.xfail(strict=True, reason="known: the float64 force smoother sticks at 5.9e-322 "
+                   "and drives subnormal modal states from about 3.3 s on (the fix is a snap "
+                   "in both kernels' smoothers); this test passes, and so fails, once fixed")
+def test_float64_lanes_held_without_bow_force_stay_clear_of_subnormals():
+    """The same held string in float64 lanes, for 4 s (1e-200 is float64's flush floor;
+    its subnormals start below 2.2e-308)."""
+    _HeldWithoutForce("float64").no_subnormals(750)
