@@ -144,23 +144,18 @@ def _lanes(tab, marker):
 
 @overload(_lanes, jit_options=dict(nogil=True, error_model="numpy"))
 def _lanes_view(tab, marker):
-    dtype = np.float32 if marker == types.float32 else np.float64
+    as_2d = _f32_2 if marker == types.float32 else _f64_2
 
     def view(tab, marker):
-        return carray(N.voidptr(tab[S_LANES]), (tab[S_LANES + 1], tab[S_LANES + 2]), dtype)
+        return as_2d(tab, S_LANES)
     return view
-
-
-# Which precision a callback is compiled for: the float type of this scalar, passed
-# down to _run_engine, picks the engine's float64 or float32 lanes kernels.
-F64_LANES = np.float64(0.0)
-F32_LANES = np.float32(0.0)
 
 
 @njit(**KERNEL)
 def _run_engine(tab, frames, out, events, n_events, marker):
     """engine_block.engine_process on the engine's arrays (the same call as Engine.process);
-    ``marker``'s type is the lanes' (F64_LANES or F32_LANES)."""
+    ``marker`` is a scalar of the lanes' float type (np.float64 or np.float32, passed
+    down from the callback's entry): it picks the float64 or float32 lanes kernels."""
     fconst = _f64_1(tab, S_FCONST)
     EB.engine_process(
         frames, out, events, n_events, _i64_1(tab, S_ORDER), _f64_2(tab, S_PHYS),
