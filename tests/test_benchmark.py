@@ -28,8 +28,15 @@ def test_polyphony_search_returns_a_count_measured_under_the_bound():
 def test_block_times_scale_with_the_voice_count():
     # The engine advances strings LANES at a time, so the work grows per chunk of
     # LANES voices: four chunks must cost well over twice one chunk.
-    one = B.block_times(SL.LANES, 256, seconds=0.2)
-    four = B.block_times(4 * SL.LANES, 256, seconds=0.2)
+    # Three interleaved runs of each on one engine, the fastest median of each compared:
+    # a single 0.2 s run on a shared VM once read one chunk 40 % slow (97.8 us against
+    # 229.6 us for four chunks, in a CI run of 2026-12-17).
+    engines = {n: B.poly_engine(n, 256) for n in (SL.LANES, 4 * SL.LANES)}
+    runs = {n: [] for n in engines}
+    for _ in range(3):
+        for n, eng in engines.items():
+            runs[n].append(B.block_times(n, 256, seconds=0.2, engine=eng))
+    one, four = (min(runs[n], key=lambda r: r["p50_us"]) for n in engines)
     assert one["sounding"] == SL.LANES and four["sounding"] == 4 * SL.LANES
     assert four["p50_us"] > 2.5 * one["p50_us"]
     assert one["period_us"] == np.float64(256 / 48000 * 1e6)
