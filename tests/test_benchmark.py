@@ -59,7 +59,9 @@ def test_memory_is_counted_per_voice():
 
 def test_parallel_cores_is_a_core_count_the_machine_can_have():
     # The two processes really ran at the same time (their busy intervals overlap),
-    # and two processes can do at most two cores' work and at least one core's.
+    # and two processes do at least one core's work. The upper bound guards the
+    # formula: a pair run faster than every solo run bounds the solo time, so the
+    # figure cannot pass two cores on noise alone.
     par = B.parallel_cores(loops=3_000_000, repeats=3)
     assert par["overlap_s"] > 0.5 * par["solo_s"], par
     assert 0.8 <= par["cores"] <= 2.2, par

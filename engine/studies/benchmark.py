@@ -357,9 +357,15 @@ def _spin(copies: int, loops: int) -> list:
 def parallel_cores(*, loops: int = 6_000_000, repeats: int = 3) -> dict:
     """How many cores' worth of work two busy processes get at once: 2.0 on two free
     cores, less on a shared host. The cold start's compile helpers need it (a cold
-    start figure means little without it). Fastest of ``repeats`` runs each."""
-    solo = min(_spin(1, loops)[0][0] for _ in range(repeats))
-    pairs = [_spin(2, loops) for _ in range(repeats)]
+    start figure means little without it). Fastest of ``repeats`` runs each, the solo
+    and pair runs interleaved so that a neighbour's burst slows both alike."""
+    solos, pairs = [], []
+    for _ in range(repeats):
+        solos.append(_spin(1, loops)[0][0])
+        pairs.append(_spin(2, loops))
+    # A process sharing the machine never runs the loop faster than it runs alone, so
+    # a pair process that did shows the solo runs were slowed: it bounds the solo time.
+    solo = min(solos + [run[0] for pair in pairs for run in pair])
     both = min(statistics.mean(run[0] for run in pair) for pair in pairs)
     overlap = min(min(a[2], b[2]) - max(a[1], b[1]) for a, b in pairs)
     return {"cores": 2.0 * solo / both, "solo_s": solo, "together_s": both,
