@@ -230,9 +230,6 @@ def test_float32_lanes_decay_to_exact_zero_not_subnormals():
     assert eng.sounding_voices() == 1 and left.size == 0, (left.size, np.abs(left).max())
 
 
-@pytest.mark.xfail(strict=True, reason="known: the float64 force smoother sticks at 5.9e-322 "
-                   "and drives subnormal modal states from about 3.3 s on (the fix is a snap "
-                   "in both kernels' smoothers); this test passes, and so fails, once fixed")
 def test_float64_lanes_held_without_bow_force_stay_clear_of_subnormals():
     """The same held string in float64 lanes, for 4 s (1e-200 is float64's flush floor;
     its subnormals start below 2.2e-308)."""

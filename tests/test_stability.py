@@ -45,6 +45,7 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from undertone.engine.kernels import string_modal as K
 from undertone.engine.model import params as P
 from undertone.engine.model import presets
 from undertone.engine.runtime.voice import BowedString
@@ -126,8 +127,11 @@ def applied_normal_force(v, targets, rate):
     out = np.empty(len(targets))
     for i, (f_target, c_target) in enumerate(zip(targets[:, P.BOW_FORCE].tolist(),
                                                  targets[:, P.BOW_CONTACT].tolist())):
-        force += af * (f_target - force)
-        contact += ac * (c_target - contact)
+        # the kernel's smoother: one pole, or the target once within CTL_SNAP of it
+        d = f_target - force
+        force = f_target if abs(d) < K.CTL_SNAP else force + af * d
+        d = c_target - contact
+        contact = c_target if abs(d) < K.CTL_SNAP else contact + ac * d
         out[i] = force * min(max(contact, 0.0), 1.0)
     return out, force, contact
 

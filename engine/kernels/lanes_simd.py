@@ -368,7 +368,8 @@ def body_pass(typingctx, lanes, n_res, body_lanes, b_off, lane_f, in_off, direct
 # --- controls and bow of a chunk's strings ------------------------------------------------
 @intrinsic
 def smooth_pass(typingctx, lanes, lane_f, f_off):
-    """One sample of control smoothing for a chunk: ctl += alpha (tgt - ctl).
+    """One sample of control smoothing for a chunk: ctl += alpha (tgt - ctl), or
+    ctl = tgt within ``string_modal.CTL_SNAP`` of it.
 
     Multiply then add, not fused, so each lane rounds as ``string_modal`` does.
     """
@@ -377,14 +378,18 @@ def smooth_pass(typingctx, lanes, lane_f, f_off):
 
     def codegen(context, builder, signature, args):
         _, f_arr, off = args
-        _, _, at = _vector_tools(builder, width)
+        vec, _, at = _vector_tools(builder, width)
+        fabs = _unary(builder, vec, "fabs")
         fd = context.make_array(signature.args[1])(context, builder, f_arr).data
         ptr, load = _columns(builder, at, fd, off, width)
         for k in range(S.N_CTL):
             c_at = ptr(LF_CTL + k)
             t, a = load(LF_TGT + k), load(LF_ALPHA + k)
             c = builder.load(c_at, align=8)
-            builder.store(builder.fadd(c, builder.fmul(a, builder.fsub(t, c))), c_at, align=8)
+            d = builder.fsub(t, c)
+            near = builder.fcmp_ordered("<", fabs(d), _splat(vec, S.CTL_SNAP))
+            builder.store(builder.select(near, t, builder.fadd(c, builder.fmul(a, d))), c_at,
+                          align=8)
         return context.get_dummy_value()
 
     return sig, codegen

@@ -162,6 +162,11 @@ BETA_EPS = 1e-8
 LIMIT_KNEE = 0.95          # output soft limiter: linear below, tanh above, |y| < 1
 STATE_LIMIT = 1e3          # |bridge force| in N beyond which the state is declared broken
 DENORMAL_FLOOR = 1e-200    # modal amplitudes below this are flushed (no subnormal slow-down)
+# A control's one-pole smoother takes its target once within this of it (in the control's
+# own unit). Toward 0 it would otherwise only approach it: a bow force fading to 0 N
+# sticks at a float64 subnormal (5.9e-322) and keeps kicking subnormal values into the
+# modes for ever. 1e-30 N or m/s is nothing audible, and above float32's subnormals.
+CTL_SNAP = 1e-30
 GAIN_ALPHA = 0.02          # per-sample one-pole toward the tick's linear gain (~1 ms at 48 kHz)
 
 # The ear (intonation like a player's): each slip interval that is within EAR_GATE of
@@ -638,7 +643,8 @@ def process_block(n, phys, coef, q, ist, fst, ctl, alpha, targets, t_base, t_str
     for i in range(n):
         row = t_base + i * t_stride
         for c in range(N_CTL):
-            ctl[c] += alpha[c] * (targets[row, c] - ctl[c])
+            d = targets[row, c] - ctl[c]
+            ctl[c] = targets[row, c] if abs(d) < CTL_SNAP else ctl[c] + alpha[c] * d
         if ist[I_COUNTER] % CONTROL_TICK == 0 or ist[I_DIRTY] == 1:
             pend = add_kick(q, coef, ist[I_PARITY], ist[I_MACT], pend)
             _control_tick(phys, coef, q, ist, fst, ctl, body_state)
