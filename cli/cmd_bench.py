@@ -32,6 +32,16 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
+def _warm_aot() -> dict:
+    """The warm start through the engine library (built first if missing), or why not."""
+    from ..engine.errors import UndertoneError
+
+    try:
+        return B.start_up_s(repeats=3, aot=True)
+    except (UndertoneError, RuntimeError, OSError) as exc:
+        return {"error": str(exc).splitlines()[0][:200]}
+
+
 def run(args) -> int:
     for path, kinds in ((args.json, {".json": "JSON"}), (args.markdown, {".md": "MD"})):
         if path:
@@ -47,8 +57,13 @@ def run(args) -> int:
     if not args.quick:
         report["plugin_core"] = _plugin_core()
     report["warm_start"] = B.start_up_s(repeats=3)
-    _say(f"warm start  {report['warm_start']['seconds']:.2f} s to the first block "
-         f"(median of 3, {report['warm_start']['min']:.2f}-{report['warm_start']['max']:.2f} s)")
+    _say(f"warm start  {_start_text(report['warm_start'])} to the first block (numba's cache)")
+    report["warm_start_aot"] = _warm_aot()
+    if "error" in report["warm_start_aot"]:
+        _say(f"warm start  engine library: not measured ({report['warm_start_aot']['error']})")
+    else:
+        _say(f"warm start  {_start_text(report['warm_start_aot'])} to the first block (engine "
+             f"library, built in {report['warm_start_aot']['build_s']:.1f} s)")
     report["parallel"] = B.parallel_cores()
     _say(f"parallel    two busy processes got {report['parallel']['cores']:.2f} cores' worth "
          f"(one alone {report['parallel']['solo_s']:.2f} s, two at once "
@@ -405,6 +420,11 @@ def markdown(report: dict) -> str:
         out += _builds_markdown(report)
     out += ["", "## Start-up (fresh process to the first processed block)", "",
             f"- warm (numba cache filled): {_start_text(report['warm_start'])}"]
+    lib = report.get("warm_start_aot")
+    if lib:
+        out.append(f"- warm (engine library, `undertone build-engine`, built in "
+                   f"{lib['build_s']:.1f} s): {_start_text(lib)}" if "error" not in lib else
+                   f"- warm (engine library): not measured: {lib['error']}")
     if "cold_start" in report:
         out.append(f"- cold (empty cache, two compile helpers): "
                    f"{_start_text(report['cold_start'])}")

@@ -15,7 +15,7 @@ import sys
 from ..engine.errors import UndertoneError
 
 COMMANDS = ("demo", "render", "analyze", "presets", "paper", "bench", "play", "devices", "map",
-            "find-undertone", "build-plugin")
+            "find-undertone", "build-plugin", "build-engine")
 
 EXIT_OK = 0
 EXIT_USAGE = 2

@@ -17,6 +17,9 @@ if ROOT not in sys.path:
 # UNDERTONE_PRESET_DIR stay out (subprocesses inherit this environment).
 os.environ["XDG_DATA_HOME"] = tempfile.mkdtemp(prefix="undertone-test-data-")
 os.environ.pop("UNDERTONE_PRESET_DIR", None)
+# ... and no engine library the developer built (undertone build-engine): engines run
+# numba's kernels unless a test builds a library itself (tests/test_aot.py).
+os.environ["UNDERTONE_AOT_DIR"] = tempfile.mkdtemp(prefix="undertone-test-aot-")
 
 from undertone.engine.studies import analysis as A  # noqa: E402
 from undertone.engine.model import presets

@@ -51,7 +51,7 @@ def test_the_engine_kernels_cache_carries_the_current_stamp():
         stamp = f.read().strip()
     files = sorted(p for p in (os.path.join(G.KERNELS_DIR, n) for n in os.listdir(G.KERNELS_DIR))
                    if p.endswith(".py"))
-    from undertone.engine.kernels import SALT
+    from undertone.engine.kernels._flags import SALT
     from undertone.engine.kernels._flags import STRICT_MATH
     assert SALT == f"strict_math={STRICT_MATH} package=undertone.engine.kernels"
     assert stamp == G.sources_digest(files, SALT)

@@ -56,6 +56,11 @@ def test_bench_quick_reports_figures_in_their_units(tmp_path):
             assert c["measured"]["p99_fraction"] < 0.5, c
             assert c["measured"]["p99_us"] < c["measured"]["period_us"], c
     assert report["cold_start"]["seconds"] > report["warm_start"]["seconds"] > 0
+    # the warm start through numba's cache and through the engine library (built by the
+    # bench), and a cold start that finds neither cache nor library
+    assert (report["warm_start"]["backend"], report["warm_start_aot"]["backend"],
+            report["cold_start"]["backend"]) == ("numba", "aot", "numba"), report
+    assert report["warm_start_aot"]["build_s"] > 0
     cr = report["c_reference"]                  # the C reference of the same run
     assert cr["ns_per_sample"] > 0 and cr["grid_intervals"] == 116
     assert cr["ratio_128"] == report["ceilings"][0]["ceiling"] / cr["voices_128"]

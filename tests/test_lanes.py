@@ -167,7 +167,7 @@ def test_mixed_output_matches_the_sum_of_single_strings(paired_runs):
 def test_lane_state_is_cache_line_aligned():
     eng = _engine()
     assert eng.lanes.ctypes.data % 64 == 0 and eng.lane_f.ctypes.data % 64 == 0
-    assert eng.lanes.shape == (SL.chunk_count(VOICES),
+    assert eng.lanes.shape == (SL.chunk_count(VOICES, SL.LANES),
                                SL.padded_modes(eng.coef.shape[2]) * SL.mode_stride(SL.LANES))
 
 

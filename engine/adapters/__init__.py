@@ -2,7 +2,7 @@
 
 import os as _os
 
-from ..kernels import SALT as _SALT
+from ..kernels._flags import SALT as _SALT
 from ..kernels._cache_guard import KERNELS_DIR as _KERNELS_DIR, drop_stale as _drop_stale
 
 # The JACK callbacks here are cached kernels that compile the kernels' code (and

@@ -61,7 +61,7 @@ from ..kernels import midi_kernel as MK
 from ..midi import rt_tables as midi_rt
 from ..kernels._flags import KERNEL, helper
 from ..midi.translator import DEFAULT_MAPPINGS
-from ..runtime.voice import BODY_FULL_SCALE_N, BRIDGE_FULL_SCALE_N
+from ..runtime.string_setup import BODY_FULL_SCALE_N, BRIDGE_FULL_SCALE_N
 from . import _native as N
 from .callback_stream import CallbackStream
 

@@ -14,7 +14,17 @@ import os
 
 from numba.extending import register_jitable
 
+from ._cache_guard import KERNELS_DIR, drop_stale
+
 STRICT_MATH = os.environ.get("UNDERTONE_STRICT_MATH", "") not in ("", "0")
+
+# numba's cache key leaves out the compile flags (UNDERTONE_STRICT_MATH) and the
+# package name the kernels were imported under (a cached kernel re-imports its
+# module by that name: a cache written as engine.kernels fails as undertone's).
+# Every numba kernel module imports this one first, so the stale cache is gone
+# before any kernel loads from it.
+SALT = f"strict_math={STRICT_MATH} package={__name__.rsplit('.', 1)[0]}"
+drop_stale(KERNELS_DIR, salt=SALT)
 
 FASTMATH = False if STRICT_MATH else {"reassoc", "contract"}
 

@@ -40,23 +40,11 @@ from numba.extending import intrinsic
 
 from . import _target
 from . import string_modal as S
+from .lanes_layout import *  # noqa: F401,F403  (the layout: one definition, numba-free)
 
 LANES = _target.lane_width(8)    # float64 strings per chunk: one vector register
 LANES32 = _target.lane_width(4)  # float32 strings per chunk
 HAS_FMA = _target.has_fma()     # else a*b + c as two roundings (no libm fma() per lane)
-GROUP = 4          # modes per loop trip, each with its own accumulators (hides FMA latency)
-R_STATE0 = 0       # float64: the state rows; float32: q
-R_STATE1 = 1       # float32: d = q - q-
-R_A = 2            # float64: a; float32: g = 1 - b
-R_B = 3            # float64: b; float32: c = 1 + b - a
-R_PHI = 4
-R_W = 5
-ROWS = 6
-# float32 modal states below this are flushed (its DENORMAL_FLOOR: 1e-200 is 0 there).
-DENORMAL_FLOOR32 = 1e-30
-# ... and a float32 chunk's friction kicks below this (N, some 400 dB under playing
-# forces) are not added: see modal_pass.
-KICK_FLOOR32_N = 1e-20
 
 
 def width_of(dtype) -> int:
@@ -99,60 +87,6 @@ def is_single(typingctx, lanes):
     return types.boolean(lanes), codegen
 
 
-def mode_stride(width: int) -> int:
-    """Values per mode in a ``lanes`` row."""
-    return ROWS * width
-
-
-# --- lane_f: a chunk's per-string scalars, one block of L values per quantity -----------
-# The numbers below count quantities: quantity k of lane l sits at k * L + l.
-(LF_KICK,     # pending friction force (N), added along phi in the next modal pass
- LF_VF,       # the modal pass's sums: sum phi (q+ - q-) (m/s), then sum w q+ (N)
- LF_BR,
- LF_VH,       # the history velocity: VF minus the modes' local response (fir_pass)
- LF_BRIDGE,   # this sample's bridge force (the body's input), N
- LF_DIRECT,   # each string's direct share of the bridge force in the body output
- LF_YB,       # the body output
- LF_VEL,      # this sample's bow-point velocity (the probe), m/s
- LF_STICK,    # 1.0 while the bow sticks this sample
- LF_STICK1,   # ... and the sample before
- LF_SLIP,     # 1.0 while the friction solve is on its slip branch (hysteresis)
- LF_SOLVE,    # 1.0 for a sounding string on the hyperbolic law (the bow pass solves it)
- LF_EVENT,    # 1.0 where the stick state changed this sample (transition_lanes)
- LF_Y,        # per string, copied from phys / fst for the bow pass: admittance (s/kg),
- LF_MUS,      # friction law constants,
- LF_MUD,
- LF_V0,
- LF_SWPHI,    # bridge force per unit kick, and per unit retro kick
- LF_SAWPHI,
- LF_INV_Z0,   # 1 / Z0: the FIR history holds F / Z0
- LF_FPREV,    # the force kicked one sample ago
- LF_DV0,      # the solve's inputs now and one, two samples ago (string_modal F_DV1..)
- LF_DV1,
- LF_DV2,
- LF_Y1,
- LF_Y2,
- LF_FN0,
- LF_FN1,
- LF_FN2,
- LF_GAIN_DB,  # the output gain (dB) F_GAIN_TGT was made for
- LF_ON,       # 1.0 while the lane's string sounds
- LF_GAIN,     # smoothed linear output gain (string_modal F_GAIN) and its target
- LF_GAIN_TGT,
- LF_PEAK,     # largest |output| this block
- LF_MIX,      # [0] bridge, [1] body: the chunk's output sums
- N_QUANTITIES) = range(36)
-LF_CTL = N_QUANTITIES                  # + k: smoothed control k (string_modal K_*)
-LF_TGT = LF_CTL + S.N_CTL              # + k: its target
-LF_ALPHA = LF_TGT + S.N_CTL            # + k: its smoothing coefficient
-LF_HIST = LF_ALPHA + S.N_CTL           # + slot: the FIR ring, 2 FIR_MAX slots
-LF_TAPS = LF_HIST + 2 * S.FIR_MAX      # + m: each string's FIR tap m (P_FIR0 + m)
-N_LANE_Q = LF_TAPS + S.FIR_MAX         # quantities per chunk
-
-
-def lane_f_size(width: int) -> int:
-    """Values per row of ``lane_f`` for chunks of ``width`` strings."""
-    return N_LANE_Q * width
 
 
 
@@ -313,14 +247,6 @@ def modal_pass(typingctx, n_groups, lanes, x_off, par, lane_f, kick_off, acc_off
     return sig, codegen
 
 
-# --- the body bank of a chunk's strings (float64 at either precision) ---------------------
-B_B0, B_B1, B_B2, B_A1, B_A2, B_S0, B_S1 = range(7)
-BODY_ROWS = 7                       # per resonator: b0 b1 b2 a1 a2, then the two states
-
-
-def body_stride(width: int) -> int:
-    """Values per resonator in a ``body_lanes`` row."""
-    return BODY_ROWS * width
 
 
 @intrinsic

@@ -34,50 +34,10 @@ from numba import njit
 
 from ._flags import KERNEL, PART, helper
 from . import string_modal as S
-from .lanes_simd import (B_S0, B_S1, DENORMAL_FLOOR32, GROUP, LANES, LANES32, LF_ALPHA, LF_BR,
-                         LF_BRIDGE, LF_CTL, LF_DIRECT, LF_DV0, LF_DV1, LF_DV2, LF_EVENT, LF_FN0,
-                         LF_FN1, LF_FN2, LF_FPREV, LF_GAIN, LF_GAIN_DB, LF_GAIN_TGT, LF_HIST,
-                         LF_INV_Z0, LF_KICK, LF_MIX, LF_MUD, LF_MUS, LF_ON, LF_PEAK, LF_SAWPHI,
-                         LF_SLIP, LF_SOLVE, LF_TAPS, LF_STICK, LF_STICK1, LF_SWPHI, LF_TGT, LF_V0,
-                         LF_VEL, LF_VF, LF_VH, LF_Y, LF_Y1, LF_Y2, LF_YB, R_A, R_B, R_PHI,
-                         R_STATE0, R_STATE1, R_W, ROWS, BODY_ROWS, body_pass, body_stride,
-                         bow_pass, fir_pass, flush_pass, is_single, lane_f_size, lanes_of,
-                         modal_pass, mode_stride, output_pass, push_pass, smooth_pass, width_of)
-
-# --- lane_i: per-chunk integers (lane_f's layout is in lanes_simd) -------------------
-LI_PARITY = 0          # which state row holds the current displacement (float64)
-LI_GROUPS = 1          # mode groups the pass runs (GROUP modes each)
-LI_EXP = 2             # lanes on the exponential friction law (solved by the scalar routine)
-LI_CLOCK = 3           # the engine's sample clock (set by the caller): control ticks fall on it
-LI_DIRTY = 4           # 1 while a sounding lane waits for its coefficients (I_DIRTY)
-LI_HPOS = 5            # next slot of the chunk's FIR rings (string_modal I_HPOS)
-LI_ON = 6              # LI_ON + l: 1 while lane l sounds
-
-
-def lane_i_size(width: int) -> int:
-    """Values per row of ``lane_i`` for chunks of ``width`` strings."""
-    return LI_ON + width
-
-
-def chunk_count(voices: int, width: int = LANES) -> int:
-    return (voices + width - 1) // width
-
-
-def aligned_zeros(shape, align_bytes: int = 64, dtype=np.float64):
-    """Zeros whose first element sits on a cache-line boundary.
-
-    A 64-byte vector load from an address that is not 64-byte aligned spans two
-    cache lines: the modal pass ran 1.6x slower on numpy's default alignment.
-    """
-    count = int(np.prod(shape))
-    size = np.dtype(dtype).itemsize
-    buf = np.zeros(count + align_bytes // size, dtype=dtype)
-    skip = (-buf.ctypes.data % align_bytes) // size
-    return buf[skip:skip + count].reshape(shape)
-
-
-def padded_modes(modes: int) -> int:
-    return max(GROUP, (modes + GROUP - 1) // GROUP * GROUP)
+from .lanes_layout import *  # noqa: F401,F403  (the layout: one definition, numba-free)
+from .lanes_simd import (  # noqa: F401  (LANES, LANES32 and width_of: re-exported)
+    LANES, LANES32, body_pass, bow_pass, fir_pass, flush_pass, is_single, lanes_of, modal_pass,
+    output_pass, push_pass, smooth_pass, width_of)
 
 
 @helper
@@ -105,17 +65,6 @@ def load_coefficients(c, lane, upto, coef_v, lanes):
         lanes[c, _at(j, R_W, lane, L)] = coef_v[S.C_W, j]
 
 
-def load_bodies(designs, phys, body_lanes, lane_f, width):
-    """[main thread] Each string's body resonators (``body.design`` rows) into its lane.
-
-    A string with fewer resonators than the widest leaves the rest at zero (silent).
-    """
-    for v, design in enumerate(designs):
-        c, lane = divmod(v, width)
-        for r in range(design.shape[0]):
-            for k in range(S.N_BODY_COEF):
-                body_lanes[c, r * body_stride(width) + k * width + lane] = design[r, k]
-        lane_f[c, LF_DIRECT * width + lane] = phys[v, S.P_BODY_DIRECT]
 
 
 @njit(**KERNEL)

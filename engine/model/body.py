@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..kernels import string_modal as K
+from ..kernels import modal_layout as K
 
 
 @dataclass(frozen=True)

@@ -63,15 +63,15 @@ class Param:
         return f"{value:.6g}{unit}"
 
 
-# The ids live with the kernel that reads them (one definition; the engine layer imports
-# from the kernel layer, never the other way round). The index of each per-string control
+# The ids live with the kernel's layout (one definition, numba-free; the engine layer
+# imports from the kernel layer, never the other way round). The index of each per-string control
 # in the kernel's control arrays is its parameter id, so ids 0..N_CONTROLS-1 are dense.
-from ..kernels.engine_block import (  # noqa: E402
+from ..kernels.block_layout import (  # noqa: E402
     N_PARAMS as _KERNEL_N_PARAMS, P_BEND as PITCH_BEND, P_BETA as BOW_BETA,
     P_CONTACT as BOW_CONTACT, P_DIRECTION as BOW_DIRECTION, P_FORCE as BOW_FORCE,
     P_GAIN as OUTPUT_GAIN, P_INTONATION as INTONATION, P_PITCH as PITCH,
     P_PRESSURE_FORCE as PRESSURE_FORCE, P_SPEED as BOW_SPEED, P_VEL_SENS as VELOCITY_SENSITIVITY)
-from ..kernels.string_modal import N_CTL as _KERNEL_CONTROLS  # noqa: E402
+from ..kernels.modal_layout import N_CTL as _KERNEL_CONTROLS  # noqa: E402
 
 PARAMS: tuple[Param, ...] = (
     Param(BOW_FORCE, "bow_force_n", "Bow force", "N", 0.0, 10.0, 0.5, 5.0,

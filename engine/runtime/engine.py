@@ -35,14 +35,17 @@ import numpy as np
 
 from ..model import body as body_mod
 from ..model import params as P
-from . import prebuild
+from . import aot
+from .backend import NumbaKernels, numba_width
 from ..errors import ParameterError
 from .events import EV_FIELDS, EventBuffer
 from ..model.instrument import PRECISIONS, Instrument
-from ..kernels import engine_block as EB
-from ..kernels import string_lanes as SL
-from ..kernels import string_modal as K
-from .voice import BODY_FULL_SCALE_N, BRIDGE_FULL_SCALE_N, build_phys, smoothing_coefficients
+# The layouts only (numba-free): the kernels themselves come from a back end (backend).
+from ..kernels import block_layout as EB
+from ..kernels import lanes_layout as SL
+from ..kernels import modal_layout as K
+from .string_setup import (BODY_FULL_SCALE_N, BRIDGE_FULL_SCALE_N, build_phys,
+                           smoothing_coefficients)
 
 CHORD_WINDOW_S = 0.03      # notes starting within 30 ms are one chord (double stop)
 MAX_STOP_SEMITONES = 48.0
@@ -53,6 +56,7 @@ IDLE_LEVEL_FS = 1e-5       # -100 dBFS: a released voice below this for a window
 # bass's E) and 2 of an undertone an octave below it.
 IDLE_WINDOW_S = 0.1
 MIDI_CHANNELS = 16
+BACKENDS = ("auto", "numba", "aot")
 
 
 class Engine:
@@ -69,7 +73,7 @@ class Engine:
                                  f"{' or '.join(PRECISIONS)}")
         self.precision = precision
         self.lane_dtype = np.dtype(precision)
-        self.lane_width = SL.width_of(self.lane_dtype)
+        self.kernels = None
         self.active = False
         self.sample_rate_hz = 0.0
         self.max_block = 0
@@ -82,20 +86,56 @@ class Engine:
 
     # --- lifecycle ---------------------------------------------------------
     def activate(self, sample_rate_hz: float, max_block: int, channels: int = 2,
-                 max_events: int = 1024) -> None:
+                 max_events: int = 1024, *, backend: str = "auto") -> None:
         """[main-thread, inactive] Allocate everything and warm the kernels.
 
-        On a cold numba cache two forked helper processes compile the kernels'
-        parts side by side (``engine.prebuild``); ``prebuild_status`` then holds
-        their exit statuses (empty when none was needed).
+        ``backend`` (see ``runtime.backend``): "auto" runs the engine library built
+        for this host (``undertone build-engine``) when there is one, else numba;
+        "numba" always numba; "aot" the library or a ParameterError. ``kernels.name``
+        says which runs. On a cold numba cache two forked helper processes compile
+        the kernels' parts side by side (``engine.prebuild``); ``prebuild_status``
+        then holds their exit statuses (empty when none was needed).
         """
+        if backend not in BACKENDS:
+            raise ParameterError(f"backend {backend!r} is not allowed; use "
+                                 f"{', '.join(BACKENDS)}")
         if self.active:
             raise ParameterError("engine is already active; deactivate() first")
         if not (isinstance(max_block, int) and 1 <= max_block <= 65536):
             raise ParameterError(f"max_block {max_block!r} is not allowed; use 1 .. 65536")
         if not (isinstance(channels, int) and 1 <= channels <= 64):
             raise ParameterError(f"channels {channels!r} is not allowed; use 1 .. 64")
-        fs = float(sample_rate_hz)
+        native = aot.find(self.lane_dtype, channels) if backend != "numba" else None
+        if backend == "aot" and native is None:
+            raise ParameterError(f"no engine library for this host, {self.precision} lanes and "
+                                 f"{channels} channels (it has float64 and {aot.CHANNELS}); "
+                                 f"build it with: undertone build-engine")
+        self._allocate(float(sample_rate_hz), max_block, channels, max_events,
+                       native.width if native else numba_width(self.lane_dtype))
+        self.kernels = native.bind(self) if native else None
+        if self.kernels is None and backend == "aot":
+            raise ParameterError(f"the engine library {native.path} does not fit this engine's "
+                                 f"arrays; build it again with: undertone build-engine --force")
+        if self.kernels is None:
+            if native and native.width != numba_width(self.lane_dtype):
+                self._allocate(float(sample_rate_hz), max_block, channels, max_events,
+                               numba_width(self.lane_dtype))
+            self.kernels = NumbaKernels(self)
+        self.prebuild_status = getattr(self.kernels, "prebuild_status", [])
+        self.kernels.init()
+        self.active = True
+        self._warm()
+
+    @property
+    def lane_width(self) -> int:
+        """Strings per chunk of the modal lanes: the active back end's, else numba's."""
+        if self.kernels is not None:
+            return self.kernels.width
+        return numba_width(self.lane_dtype)
+
+    def _allocate(self, fs: float, max_block: int, channels: int, max_events: int,
+                  width: int) -> None:
+        """Every array of the active engine, for chunks of ``width`` strings."""
         strings = self.instrument.voice_strings()
         nv = len(strings)
         mmax = max(max(p.string.mode_count(fs) for p in strings), 1)
@@ -103,7 +143,6 @@ class Engine:
         nb = max(d.shape[0] for d in designs)
         self.phys = np.stack([build_phys(p, fs) for p in strings])
         self.coef = np.zeros((nv, K.N_COEF, mmax))
-        width = self.lane_width
         nc = SL.chunk_count(nv, width)
         self.lanes = SL.aligned_zeros((nc, SL.padded_modes(mmax) * SL.mode_stride(width)),
                                       dtype=self.lane_dtype)
@@ -157,37 +196,13 @@ class Engine:
                                self.vinfo, self.vflt, self.vparam, self.chparam, self.gparam,
                                self.eng, self.efl, self.pmin, self.pmax, self.mix_body,
                                self.mix_bridge, self.probe_v, self.probe_stick)
-        helpers = self._start_helpers()
-        # The helpers compile (and cache) the kernels _init_voices calls: waiting
-        # first loads them instead of compiling them a second time, alongside.
-        self.prebuild_status = helpers.wait() if helpers else []
-        self._init_voices()
-        self.active = True
-        self._warm()
-
-    def _init_voices(self) -> None:
-        EB.init_voices(self.gparam, self.phys, self.coef, self.lanes, self.lane_i, self.ist,
-                       self.fst, self.ctl, self.tgt)
-
-    def _start_helpers(self):
-        """On a cold numba cache, helper processes compile engine_process's parts."""
-        try:
-            if not prebuild.enabled() or not prebuild.cache_writable(EB.engine_process):
-                return None
-            out = np.zeros((0, self.channels), dtype=np.float32)
-            types = prebuild.arg_types((0, out, self.no_events, 0) + self._process_args)
-            if prebuild.is_cached(EB.engine_process, types) is not False:
-                return None
-            return prebuild.Helpers(prebuild.plans(EB.engine_process, types, EB.PREBUILD,
-                                                   EB.PREBUILD_NEEDS, EB.PART_OWN_TYPES))
-        except Exception:       # they only save time: without them everything compiles here
-            return None
 
     def compile_kernels(self, channels: int = 2) -> None:
         """[main-thread] Compile (or load) and warm every kernel activate would, without
         activating this engine. For a caller about to start threads (a JACK client):
-        the compile helpers fork only from a process with one thread."""
-        Engine(self.instrument, self.precision).activate(48000.0, 1, channels)
+        the compile helpers fork only from a process with one thread. numba's, which
+        the caller's compiled callback calls, even where an engine library exists."""
+        Engine(self.instrument, self.precision).activate(48000.0, 1, channels, backend="numba")
 
     def _warm(self) -> None:
         out = np.zeros((1, self.channels), dtype=np.float32)
@@ -204,8 +219,7 @@ class Engine:
         Per-channel and per-note values (controller state such as a channel's
         pitch bend) are forgotten; the global parameter values stay.
         """
-        EB.reset_engine(self.vinfo, self.vflt, self.vparam, self.chparam, self.eng, self.lanes,
-                        self.lane_i, self.lane_f, self.body_lanes, self.ist, self.fst, self.ctl)
+        self.kernels.reset()
 
     # --- audio ------------------------------------------------------------------
     def process(self, out: np.ndarray, events=None) -> None:
@@ -226,7 +240,7 @@ class Engine:
             rows, n = events, events.shape[0]
         if n > self.order.shape[0]:
             raise ParameterError(f"{n} events in one block; at most {self.order.shape[0]}")
-        EB.engine_process(frames, out, rows, n, *self._process_args)
+        self.kernels.process(frames, out, rows, n)
 
     # --- parameters ---------------------------------------------------------------
     def set_param(self, key, value) -> None:

@@ -47,7 +47,7 @@ from ..errors import ParameterError
 
 # The numbers live with the kernel that reads them (one definition; the engine
 # layer imports from the kernel layer, never the other way round).
-from ..kernels.engine_block import (  # noqa: E402,F401
+from ..kernels.block_layout import (  # noqa: E402,F401
     ALL_NOTES_OFF, ALL_SOUND_OFF, EV_CHANNEL, EV_FIELDS, EV_KEY, EV_KIND, EV_NOTE_ID, EV_OFFSET,
     EV_PARAM, EV_VALUE, EXPR_BRIGHTNESS, EXPR_PRESSURE, EXPR_TUNING, EXPRESSION, NOTE_OFF,
     NOTE_ON, PARAM)

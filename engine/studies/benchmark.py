@@ -145,7 +145,7 @@ def engine_voice_cost(instrument: str = "violin", key: int = 55,
     too (``idle_ns_per_sample``): the part of the cost that is not the voice's.
     """
     eng = Engine(presets.load_instrument(instrument))
-    eng.activate(sample_rate_hz, block, 2)
+    eng.activate(sample_rate_hz, block, 2, backend="numba")   # what live playing runs
     out = np.zeros((block, eng.channels), dtype=np.float32)
     n_blocks = max(1, int(seconds * sample_rate_hz) // block)
     idle = _timed_runs(lambda: eng.process(out, None), n_blocks, repeats, block)
@@ -184,7 +184,7 @@ def poly_engine(voices: int, block: int, sample_rate_hz: float = RATE,
     inst = presets.load_instrument(preset)
     inst = dataclasses.replace(inst, mode="poly", voices=voices)
     eng = Engine(inst, precision)
-    eng.activate(sample_rate_hz, block, 1)
+    eng.activate(sample_rate_hz, block, 1, backend="numba")
     return eng
 
 
@@ -299,26 +299,41 @@ import numpy as np
 e = Engine(presets.load_instrument("violin"))
 e.activate(48000, 128, 2)
 e.process(np.zeros((128, 2), np.float32), None)
-print("first-block", flush=True)
+print("first-block", e.kernels.name, flush=True)
 """
 
 
-def start_up_s(*, repeats: int = 3, cold: bool = False, helpers: bool = True) -> dict:
+def start_up_s(*, repeats: int = 3, cold: bool = False, helpers: bool = True,
+               aot: bool = False) -> dict:
     """Seconds from spawning a fresh interpreter to its first processed block.
 
-    ``cold``: an empty numba cache every time (everything compiles); warm: the
-    project's normal cache, filled first. ``helpers=False`` compiles in the
-    engine's process only (``UNDERTONE_PREBUILD=0``; see engine.prebuild).
-    """
-    times = []
+    ``cold``: an empty numba cache and no engine library every time (everything
+    compiles); warm: the project's normal numba cache, filled first. ``aot``: the
+    warm start with the engine library (``undertone build-engine``; built first if
+    missing, its build time in ``build_s``); without, the library is switched off
+    (``UNDERTONE_AOT=0``) and numba's cache is what is loaded. ``helpers=False``
+    compiles in the engine's process only (``UNDERTONE_PREBUILD=0``; see
+    engine.prebuild). ``backend``: which kernels the probe ran."""
+    report = {}
+    if aot and not cold:
+        from ..adapters import engine_lib
+
+        t0 = time.perf_counter()
+        engine_lib.build()
+        report["build_s"] = time.perf_counter() - t0
+    times, backends = [], set()
     for _ in range(repeats + (0 if cold else 1)):
         env = dict(os.environ)
         tmp = tempfile.mkdtemp(prefix="undertone-cold-") if cold else None
         if tmp:
             env["NUMBA_CACHE_DIR"] = tmp
+            env["UNDERTONE_AOT_DIR"] = tmp     # no engine library either
         env.pop("UNDERTONE_PREBUILD", None)
+        env.pop("UNDERTONE_AOT", None)
         if not helpers:
             env["UNDERTONE_PREBUILD"] = "0"
+        if not aot:
+            env["UNDERTONE_AOT"] = "0"
         try:
             t0 = time.perf_counter()
             out = subprocess.run([sys.executable, "-c", STARTUP_SCRIPT], env=env,
@@ -329,11 +344,14 @@ def start_up_s(*, repeats: int = 3, cold: bool = False, helpers: bool = True) ->
                 shutil.rmtree(tmp, ignore_errors=True)
         if "first-block" not in out.stdout:
             raise RuntimeError(f"start-up probe failed: {out.stderr.strip()[-300:]}")
+        backends.add(out.stdout.split()[-1])
         times.append(elapsed)
     if not cold:
         times = times[1:]           # the first run may have filled the cache
-    return {"seconds": statistics.median(times), "min": min(times), "max": max(times),
-            "repeats": repeats, "cold": cold, "helpers": helpers}
+    report.update(seconds=statistics.median(times), min=min(times), max=max(times),
+                  repeats=repeats, cold=cold, helpers=helpers, aot=aot,
+                  backend="/".join(sorted(backends)))
+    return report
 
 
 SPIN_SCRIPT = """
@@ -407,7 +425,7 @@ def plugin_core(preset: str = "violin", *, block: int = BLOCK, blocks: int = 400
                                          "max_ms": 1e3 * max(times)}
             fs = rates[0]
             eng = Engine(presets.load_instrument(preset))
-            eng.activate(fs, block, 2)
+            eng.activate(fs, block, 2, backend="numba")
             core.activate(fs, block)
             ev = EventBuffer()
             for key in PLUGIN_CORE_KEYS:

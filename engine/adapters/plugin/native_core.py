@@ -142,7 +142,8 @@ def _activated(inst, fs: float, max_block: int, max_events: int):
     from ...runtime.engine import Engine
 
     e = Engine(inst, "float64")     # the core's kernels are built for float64 lanes
-    e.activate(float(fs), max_block, UT_CHANNELS, max_events=max_events)
+    # numba's kernels write the snapshot (not an engine library a build may have left)
+    e.activate(float(fs), max_block, UT_CHANNELS, max_events=max_events, backend="numba")
     return e
 
 

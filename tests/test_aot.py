@@ -1,0 +1,192 @@
+"""The engine library (``undertone build-engine``, runtime.aot): the same samples as
+numba's kernels, a start that never imports numba, and never a library that does not
+fit (then numba runs)."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from undertone.cli.main import main as cli_main
+from undertone.engine.errors import ParameterError
+from undertone.engine.kernels import block_layout as EB
+from undertone.engine.model import params as P
+from undertone.engine.model import presets
+from undertone.engine.runtime import aot
+from undertone.engine.runtime.engine import Engine
+from undertone.engine.runtime.events import EXPR_PRESSURE, EventBuffer
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def library():
+    """A library built for this host into a folder of its own (numba compiles the
+    kernel object once; the plugin kernel cache keeps it)."""
+    old = os.environ.get("UNDERTONE_AOT_DIR")
+    folder = tempfile.mkdtemp(prefix="undertone-test-engine-lib-")
+    os.environ["UNDERTONE_AOT_DIR"] = folder
+    try:
+        assert cli_main(["build-engine", "--quiet"]) == 0
+        yield Path(folder)
+    finally:
+        if old is None:
+            os.environ.pop("UNDERTONE_AOT_DIR", None)
+        else:
+            os.environ["UNDERTONE_AOT_DIR"] = old
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def _play(name, backend, fs, block):
+    """2.5 s of ``name`` with notes, a chord, a force change, an expression and a
+    release, in ``block``-frame blocks (keys from the lowest open string up); the
+    output and the backend that ran."""
+    eng = Engine(presets.load_instrument(name))
+    eng.activate(fs, block, 2, backend=backend)
+    k = int(round(eng.vflt[:, EB.VF_OPEN_KEY].min()))
+    out = np.zeros((block, 2), dtype=np.float32)
+    ev = EventBuffer()
+    blocks = int(2.5 * fs) // block
+    script = {0: [("on", 0, k, 0.8)], 3: [("on", 7, k + 7, 0.6), ("on", 7, k + 14, 0.5)],
+              blocks // 3: [("force", 1, 1.4), ("expr", 2, k + 7, 0.9)],
+              blocks // 2: [("off", 0, k), ("off", 4, k + 7)]}
+    res = []
+    for b in range(blocks):
+        ev.clear()
+        for item in script.get(b, ()):
+            if item[0] == "on":
+                ev.note_on(min(item[1], block - 1), item[2], item[3])
+            elif item[0] == "off":
+                ev.note_off(min(item[1], block - 1), item[2])
+            elif item[0] == "force":
+                ev.param(min(item[1], block - 1), P.BOW_FORCE, item[2])
+            else:
+                ev.expression(min(item[1], block - 1), EXPR_PRESSURE, item[3], key=item[2])
+        eng.process(out, ev)
+        res.append(out.copy())
+    return np.concatenate(res), eng.kernels.name
+
+
+@pytest.mark.parametrize("name, fs, block", [("violin", 48000.0, 128), ("poly-pad", 48000.0, 64),
+                                             ("violin-e", 96000.0, 256),
+                                             ("kimura-octave", 44100.0, 100)])
+def test_the_library_gives_numbas_samples_bit_for_bit(library, name, fs, block):
+    lib, ran_lib = _play(name, "aot", fs, block)
+    jit, ran_jit = _play(name, "numba", fs, block)
+    assert (ran_lib, ran_jit) == ("aot", "numba")
+    assert np.max(np.abs(jit)) > 1e-3                       # it really sounded
+    assert np.array_equal(lib, jit), np.max(np.abs(lib - jit))
+
+
+def test_auto_runs_the_library_and_reset_matches(library):
+    eng = Engine(presets.load_instrument("violin"))
+    eng.activate(48000.0, 128, 2)
+    assert eng.kernels.name == "aot" and eng.lane_width == aot.find(np.float64, 2).width
+    ev = EventBuffer()
+    ev.note_on(0, 64, 0.8)
+    out = np.zeros((128, 2), dtype=np.float32)
+    first = []
+    for _ in range(2):
+        eng.process(out, ev)
+        for _ in range(60):
+            eng.process(out, None)
+        first.append(out.copy())
+        eng.reset()                       # silences every voice: the replay is the same
+        assert eng.sounding_voices() == 0
+    assert np.array_equal(first[0], first[1]) and np.max(np.abs(first[0])) > 1e-3
+
+
+def test_a_start_with_the_library_never_imports_numba(library):
+    script = ("import sys, numpy as np\n"
+              "from undertone.engine.model import presets\n"
+              "from undertone.engine.runtime.engine import Engine\n"
+              "e = Engine(presets.load_instrument('violin'))\n"
+              "e.activate(48000, 128, 2)\n"
+              "e.process(np.zeros((128, 2), np.float32), None)\n"
+              "print(e.kernels.name, 'numba' in sys.modules, 'llvmlite' in sys.modules)\n")
+    env = dict(os.environ, UNDERTONE_AOT_DIR=str(library))
+    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
+                         text=True, cwd=ROOT, timeout=300)
+    assert out.stdout.split() == ["aot", "False", "False"], out.stderr[-500:]
+
+
+def test_the_library_is_not_used_where_it_cannot_be(library, monkeypatch):
+    # float32 lanes and other channel counts than the library's run numba
+    e32 = Engine(presets.load_instrument("violin"), "float32")
+    e32.activate(48000.0, 64, 2)
+    mono = Engine(presets.load_instrument("violin"))
+    mono.activate(48000.0, 64, 1)
+    assert (e32.kernels.name, mono.kernels.name) == ("numba", "numba")
+    with pytest.raises(ParameterError, match="no engine library for this host, float32 lanes"):
+        Engine(presets.load_instrument("violin"), "float32").activate(48000.0, 64, 2,
+                                                                       backend="aot")
+    with pytest.raises(ParameterError, match="backend 'gpu' is not allowed; use auto, numba, aot"):
+        Engine(presets.load_instrument("violin")).activate(48000.0, 64, 2, backend="gpu")
+    # another numba target, or the library switched off: not found
+    for var, value in (("NUMBA_CPU_NAME", "haswell"), ("UNDERTONE_AOT", "0")):
+        with monkeypatch.context() as m:
+            m.setenv(var, value)
+            assert aot.find(np.float64, 2) is None
+            eng = Engine(presets.load_instrument("violin"))
+            eng.activate(48000.0, 64, 2)
+            assert eng.kernels.name == "numba"
+
+
+def test_a_library_that_does_not_fit_is_not_run(library, monkeypatch, tmp_path):
+    so, js = aot.paths()
+    shutil.copy(so, tmp_path / so.name)
+    manifest = json.loads(js.read_text())
+    manifest["table"][0][1] = "float32"          # the first array's type: not the engine's
+    (tmp_path / js.name).write_text(json.dumps(manifest))
+    monkeypatch.setenv("UNDERTONE_AOT_DIR", str(tmp_path))
+    eng = Engine(presets.load_instrument("violin"))
+    eng.activate(48000.0, 64, 2)
+    assert eng.kernels.name == "numba"
+    with pytest.raises(ParameterError, match="does not fit this engine's arrays; build it again"):
+        Engine(presets.load_instrument("violin")).activate(48000.0, 64, 2, backend="aot")
+    # a library without its manifest (a build cut short) is never loaded
+    (tmp_path / js.name).unlink()
+    assert aot.find(np.float64, 2) is None
+
+
+def test_the_key_follows_the_sources_and_the_math_flags(monkeypatch, tmp_path):
+    base = aot.library_key()
+    copy = tmp_path / "engine"
+    shutil.copytree(aot.ENGINE_DIR, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    monkeypatch.setattr(aot, "ENGINE_DIR", copy)
+    aot.library_key.cache_clear()
+    try:
+        assert aot.library_key() == base                    # the same sources: the same key
+        kernel = copy / "kernels" / "string_modal.py"
+        kernel.write_text(kernel.read_text() + "\n# edited\n")
+        aot.library_key.cache_clear()
+        edited = aot.library_key()
+        monkeypatch.setenv("UNDERTONE_STRICT_MATH", "1")
+        aot.library_key.cache_clear()
+        strict = aot.library_key()
+        assert len({base, edited, strict}) == 3
+    finally:
+        monkeypatch.undo()
+        aot.library_key.cache_clear()
+
+
+def test_build_engine_says_up_to_date_then_removes(library, capsys):
+    assert cli_main(["build-engine"]) == 0
+    assert "up to date: " in capsys.readouterr().out
+    so, js = aot.paths()
+    keep = so.read_bytes(), js.read_text()
+    try:
+        assert cli_main(["build-engine", "--remove"]) == 0
+        assert f"removed {so}" in capsys.readouterr().out
+        assert not so.exists() and not js.exists() and aot.find(np.float64, 2) is None
+    finally:
+        so.write_bytes(keep[0])
+        js.write_text(keep[1])
