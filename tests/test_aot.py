@@ -190,3 +190,17 @@ def test_build_engine_says_up_to_date_then_removes(library, capsys):
     finally:
         so.write_bytes(keep[0])
         js.write_text(keep[1])
+
+
+def test_jack_skips_the_extra_compile_only_when_nothing_would_compile(library, monkeypatch):
+    # JackStream compiles an inactive engine's kernels before libjack's threads exist
+    # (helpers fork only from a one-thread process); with an engine library and the
+    # callback in numba's cache nothing is compiled, so that step is skipped.
+    from undertone.engine.adapters import jack_rt
+
+    jack_rt.entry_points("float64")          # the callback, compiled or loaded: cached
+    eng = Engine(presets.load_instrument("violin"))
+    assert jack_rt._starts_warm(eng) is True
+    assert jack_rt._starts_warm(Engine(presets.load_instrument("violin"), "float32")) is False
+    monkeypatch.setenv("UNDERTONE_AOT", "0")
+    assert jack_rt._starts_warm(eng) is False

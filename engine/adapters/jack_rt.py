@@ -712,6 +712,18 @@ def entry_points(precision: str = "float64") -> dict:
     return _ENTRIES[precision]
 
 
+def _starts_warm(engine) -> bool:
+    """Whether activating ``engine`` and loading its callback compile nothing: an engine
+    library runs its block (no numba kernels, so no helper forks once libjack's
+    threads exist) and numba's cache holds the callback. Then compile_kernels, whose
+    only use is to compile before the client opens, is skipped (~0.4 s of a start)."""
+    from ..runtime import aot, prebuild
+
+    if aot.find(engine.lane_dtype, 2) is None:         # JackStream activates with 2 outputs
+        return False
+    return prebuild.is_cached(_PROCESS[engine.precision][0], PROCESS_ARGS) is True
+
+
 def common_entries() -> dict:
     if "common" not in _ENTRIES:
         common = {}
@@ -755,7 +767,7 @@ class JackStream(CallbackStream):
         self.engine = engine
         self.connect_to_system = bool(connect_to_system)
         self._jack = N.load_libjack()
-        if not engine.active:
+        if not engine.active and not _starts_warm(engine):
             engine.compile_kernels(channels=2)     # before the client's threads exist
         status = ctypes.c_int(0)
         client = N.open_client(self._jack, client_name.encode(), N.JACK_NO_START_SERVER,
