@@ -8,7 +8,6 @@ import os
 import platform
 import subprocess
 
-from ..engine.studies import benchmark as B
 from ..engine.model import presets
 from ..engine.adapters.audiofile import atomic_path, check_output_path
 from ..engine.model.string import OVERSAMPLE_PERIOD
@@ -19,6 +18,19 @@ SWEEP_BLOCKS = (16, 32, 64, 128, 256, 512, 1024, 2048)
 SWEEP_VOICES = (1, 8, 32)
 CEILING_BLOCKS = (64, 128, 256)
 ISSUE11_CEILING_PRESET = "violin"     # poly copies of its G string: player bowing, the ear
+
+
+class _Benchmark:
+    """``engine.studies.benchmark``, imported on first use: it loads numba, and every
+    command's parser imports this module (the others start without numba)."""
+
+    def __getattr__(self, name):
+        from ..engine.studies import benchmark
+
+        return getattr(benchmark, name)
+
+
+B = _Benchmark()
 
 
 def register(sub) -> None:

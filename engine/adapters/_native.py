@@ -35,6 +35,7 @@ import os
 import sys
 import ctypes.util
 
+from . import _jit_cache  # noqa: F401  (first: a stale cached callback is dropped before it loads)
 from llvmlite import ir
 from numba import types
 from numba.core.compiler_lock import global_compiler_lock

@@ -28,7 +28,7 @@ from ..runtime.engine import Engine
 from ..errors import ParameterError
 from ..runtime.events import EventBuffer
 from ..model.instrument import Instrument
-from ..kernels import engine_block as EB
+from ..kernels import block_layout as EB
 from .translator import DEFAULT_MAPPINGS, MidiTranslator
 
 TAIL_FLOOR_DBFS = -90.0

@@ -87,11 +87,11 @@ from dataclasses import dataclass, field
 from ..runtime import events as E
 from ..model import params as P
 from ..errors import ParameterError, PresetError
-from ..kernels import midi_kernel as _K
+from ..kernels import midi_layout as _K
 
 # --- MIDI numbers, named once -------------------------------------------------
-# Those the compiled real-time twin reads are defined with it (kernels/midi_kernel.py).
-from ..kernels.midi_kernel import (  # noqa: E402,F401
+# Those the compiled real-time twin reads are defined with it (kernels/midi_layout.py).
+from ..kernels.midi_layout import (  # noqa: E402,F401
     CC_ALL_NOTES_OFF, CC_ALL_SOUND_OFF, CC_DATA_ENTRY_LSB, CC_DATA_ENTRY_MSB, CC_NRPN_LSB,
     CC_NRPN_MSB, CC_OMNI_OFF, CC_POLY_ON, CC_RESET_ALL_CONTROLLERS, CC_RPN_LSB, CC_RPN_MSB,
     MPE_MASTER_CHANNEL, N_CHANNELS, N_KEYS, PITCH_BEND_MAX, PITCH_BEND_MIN,

@@ -9,15 +9,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..model import params as P
 from ..errors import ParameterError
-from ..kernels import string_modal as K
+from ..kernels import modal_layout as K
 from ..model.presets import Preset
 from ..model.string import oversampling
-from .voice import BowedString
+
+if TYPE_CHECKING:
+    from .voice import BowedString
 
 DEFAULT_BLOCK = 512
 SAMPLE_RATE_MIN_HZ = 16000.0
@@ -131,6 +134,8 @@ def render(preset: Preset, controls, duration_s: float, sample_rate_hz: float = 
         capacity = n_total // snap_every + 1
     if voice is None:
         pitch = float(controls.initial()[P.PITCH])
+        from .voice import BowedString     # numba's one-string kernel: loaded when rendering
+
         voice = BowedString(preset)
         voice.activate(fs, block_size, snapshot_every=snap_every, snapshot_capacity=capacity,
                        oversample=oversampling(preset.string.f0_hz * 2.0 ** (pitch / 12.0), fs))
