@@ -204,3 +204,17 @@ def test_jack_skips_the_extra_compile_only_when_nothing_would_compile(library, m
     assert jack_rt._starts_warm(Engine(presets.load_instrument("violin"), "float32")) is False
     monkeypatch.setenv("UNDERTONE_AOT", "0")
     assert jack_rt._starts_warm(eng) is False
+
+
+def test_a_midi_render_with_the_library_never_imports_numba(library, tmp_path):
+    # the whole command: parser, MIDI file, translator, engine, WAV writer
+    wav = tmp_path / "g.wav"
+    script = ("import sys\n"
+              "from undertone.cli.main import main\n"
+              f"status = main(['render', 'undertone-g.mid', '-o', {str(wav)!r}])\n"
+              "print('status', status, 'numba', 'numba' in sys.modules)\n")
+    env = dict(os.environ, UNDERTONE_AOT_DIR=str(library))
+    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
+                         text=True, cwd=tmp_path, timeout=300)
+    assert out.stdout.split()[-4:] == ["status", "0", "numba", "False"], out.stderr[-500:]
+    assert wav.stat().st_size > 48000
