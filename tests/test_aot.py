@@ -45,14 +45,14 @@ def library():
         shutil.rmtree(folder, ignore_errors=True)
 
 
-def _play(name, backend, fs, block):
+def _play(name, backend, fs, block, channels=2):
     """2.5 s of ``name`` with notes, a chord, a force change, an expression and a
     release, in ``block``-frame blocks (keys from the lowest open string up); the
     output and the backend that ran."""
     eng = Engine(presets.load_instrument(name))
-    eng.activate(fs, block, 2, backend=backend)
+    eng.activate(fs, block, channels, backend=backend)
     k = int(round(eng.vflt[:, EB.VF_OPEN_KEY].min()))
-    out = np.zeros((block, 2), dtype=np.float32)
+    out = np.zeros((block, channels), dtype=np.float32)
     ev = EventBuffer()
     blocks = int(2.5 * fs) // block
     script = {0: [("on", 0, k, 0.8)], 3: [("on", 7, k + 7, 0.6), ("on", 7, k + 14, 0.5)],
@@ -75,12 +75,13 @@ def _play(name, backend, fs, block):
     return np.concatenate(res), eng.kernels.name
 
 
-@pytest.mark.parametrize("name, fs, block", [("violin", 48000.0, 128), ("poly-pad", 48000.0, 64),
-                                             ("violin-e", 96000.0, 256),
-                                             ("kimura-octave", 44100.0, 100)])
-def test_the_library_gives_numbas_samples_bit_for_bit(library, name, fs, block):
-    lib, ran_lib = _play(name, "aot", fs, block)
-    jit, ran_jit = _play(name, "numba", fs, block)
+@pytest.mark.parametrize("name, fs, block, channels", [
+    ("violin", 48000.0, 128, 2), ("poly-pad", 48000.0, 64, 1), ("violin-e", 96000.0, 256, 2),
+    ("kimura-octave", 44100.0, 100, 3)])
+def test_the_library_gives_numbas_samples_bit_for_bit(library, name, fs, block, channels):
+    # (1 and 3 channels: the library writes 2, the engine one signal to every channel)
+    lib, ran_lib = _play(name, "aot", fs, block, channels)
+    jit, ran_jit = _play(name, "numba", fs, block, channels)
     assert (ran_lib, ran_jit) == ("aot", "numba")
     assert np.max(np.abs(jit)) > 1e-3                       # it really sounded
     assert np.array_equal(lib, jit), np.max(np.abs(lib - jit))
@@ -89,7 +90,7 @@ def test_the_library_gives_numbas_samples_bit_for_bit(library, name, fs, block):
 def test_auto_runs_the_library_and_reset_matches(library):
     eng = Engine(presets.load_instrument("violin"))
     eng.activate(48000.0, 128, 2)
-    assert eng.kernels.name == "aot" and eng.lane_width == aot.find(np.float64, 2).width
+    assert eng.kernels.name == "aot" and eng.lane_width == aot.find(np.float64).width
     ev = EventBuffer()
     ev.note_on(0, 64, 0.8)
     out = np.zeros((128, 2), dtype=np.float32)
@@ -119,13 +120,12 @@ def test_a_start_with_the_library_never_imports_numba(library):
 
 
 def test_the_library_is_not_used_where_it_cannot_be(library, monkeypatch):
-    # float32 lanes and other channel counts than the library's run numba
+    # float32 lanes run numba
     e32 = Engine(presets.load_instrument("violin"), "float32")
     e32.activate(48000.0, 64, 2)
-    mono = Engine(presets.load_instrument("violin"))
-    mono.activate(48000.0, 64, 1)
-    assert (e32.kernels.name, mono.kernels.name) == ("numba", "numba")
-    with pytest.raises(ParameterError, match="no engine library for this host, float32 lanes"):
+    assert e32.kernels.name == "numba"
+    with pytest.raises(ParameterError, match="no engine library for this host and float32 "
+                                             "lanes"):
         Engine(presets.load_instrument("violin"), "float32").activate(48000.0, 64, 2,
                                                                        backend="aot")
     with pytest.raises(ParameterError, match="backend 'gpu' is not allowed; use auto, numba, aot"):
@@ -134,7 +134,7 @@ def test_the_library_is_not_used_where_it_cannot_be(library, monkeypatch):
     for var, value in (("NUMBA_CPU_NAME", "haswell"), ("UNDERTONE_AOT", "0")):
         with monkeypatch.context() as m:
             m.setenv(var, value)
-            assert aot.find(np.float64, 2) is None
+            assert aot.find(np.float64) is None
             eng = Engine(presets.load_instrument("violin"))
             eng.activate(48000.0, 64, 2)
             assert eng.kernels.name == "numba"
@@ -154,7 +154,7 @@ def test_a_library_that_does_not_fit_is_not_run(library, monkeypatch, tmp_path):
         Engine(presets.load_instrument("violin")).activate(48000.0, 64, 2, backend="aot")
     # a library without its manifest (a build cut short) is never loaded
     (tmp_path / js.name).unlink()
-    assert aot.find(np.float64, 2) is None
+    assert aot.find(np.float64) is None
 
 
 def test_the_key_follows_the_sources_and_the_math_flags(monkeypatch, tmp_path):
@@ -186,7 +186,7 @@ def test_build_engine_says_up_to_date_then_removes(library, capsys):
     try:
         assert cli_main(["build-engine", "--remove"]) == 0
         assert f"removed {so}" in capsys.readouterr().out
-        assert not so.exists() and not js.exists() and aot.find(np.float64, 2) is None
+        assert not so.exists() and not js.exists() and aot.find(np.float64) is None
     finally:
         so.write_bytes(keep[0])
         js.write_text(keep[1])

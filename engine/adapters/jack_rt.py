@@ -719,7 +719,7 @@ def _starts_warm(engine) -> bool:
     only use is to compile before the client opens, is skipped (~0.4 s of a start)."""
     from ..runtime import aot, prebuild
 
-    if aot.find(engine.lane_dtype, 2) is None:         # JackStream activates with 2 outputs
+    if aot.find(engine.lane_dtype) is None:
         return False
     return prebuild.is_cached(_PROCESS[engine.precision][0], PROCESS_ARGS) is True
 

@@ -13,9 +13,10 @@ dimensions), in the order ``<key>.json`` lists them.
 Found by a key of everything the code depends on (:func:`library_key`): the kernel
 sources, numba's and llvmlite's installs, Python, the CPU and the math flags. Any
 change gives another key, so a stale library is never used: the JIT runs instead.
-Not used (the JIT runs) for float32 lanes, an output that is not 2 channels, when
-``NUMBA_CPU_NAME`` / ``NUMBA_CPU_FEATURES`` choose another target, or with
-``UNDERTONE_AOT=0``.
+Not used (the JIT runs) for float32 lanes, when ``NUMBA_CPU_NAME`` /
+``NUMBA_CPU_FEATURES`` choose another target, or with ``UNDERTONE_AOT=0``. The
+kernel object writes 2 channels; the engine writes one signal to every channel, so
+other channel counts get the library's first channel, the same samples.
 
 Files: ``$UNDERTONE_AOT_DIR``, else ``$XDG_CACHE_HOME/undertone/engine`` (default
 ``~/.cache/undertone/engine``), ``engine-<key>.so`` beside ``engine-<key>.json``;
@@ -145,9 +146,9 @@ def _library(so_path: str, manifest_path: str):
     return Library(Path(so_path), manifest)
 
 
-def find(dtype, channels: int):
-    """The library for an engine of ``dtype`` lanes and ``channels`` outputs, or None."""
-    if np.dtype(dtype) != np.float64 or channels != CHANNELS or not enabled():
+def find(dtype):
+    """The library for an engine of ``dtype`` lanes, or None."""
+    if np.dtype(dtype) != np.float64 or not enabled():
         return None
     so, js = paths()
     if not js.exists():
@@ -195,11 +196,11 @@ class NativeKernels:
     def process(self, frames: int, out: np.ndarray, rows: np.ndarray, n: int) -> None:
         if rows.dtype != np.float64 or not rows.flags.c_contiguous:
             rows = np.ascontiguousarray(rows, dtype=np.float64)
-        if out.dtype == np.float32 and out.flags.c_contiguous:
+        if out.shape[1] == CHANNELS and out.dtype == np.float32 and out.flags.c_contiguous:
             self._dll.ute_process(self._tp, frames, out.ctypes.data, rows.ctypes.data,
                                   rows.shape[0], n)
             return
         scratch = self._out[:frames]
         self._dll.ute_process(self._tp, frames, scratch.ctypes.data, rows.ctypes.data,
                               rows.shape[0], n)
-        out[...] = scratch
+        out[:frames] = scratch[:, :1]       # every channel carries the one signal

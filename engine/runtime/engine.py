@@ -105,11 +105,11 @@ class Engine:
             raise ParameterError(f"max_block {max_block!r} is not allowed; use 1 .. 65536")
         if not (isinstance(channels, int) and 1 <= channels <= 64):
             raise ParameterError(f"channels {channels!r} is not allowed; use 1 .. 64")
-        native = aot.find(self.lane_dtype, channels) if backend != "numba" else None
+        native = aot.find(self.lane_dtype) if backend != "numba" else None
         if backend == "aot" and native is None:
-            raise ParameterError(f"no engine library for this host, {self.precision} lanes and "
-                                 f"{channels} channels (it has float64 and {aot.CHANNELS}); "
-                                 f"build it with: undertone build-engine")
+            raise ParameterError(f"no engine library for this host and {self.precision} lanes "
+                                 f"(it runs float64 lanes); build it with: undertone "
+                                 f"build-engine")
         self._allocate(float(sample_rate_hz), max_block, channels, max_events,
                        native.width if native else numba_width(self.lane_dtype))
         self.kernels = native.bind(self) if native else None
