@@ -75,7 +75,7 @@ def run(args) -> int:
         _say(f"warm start  engine library: not measured ({report['warm_start_aot']['error']})")
     else:
         _say(f"warm start  {_start_text(report['warm_start_aot'])} to the first block (engine "
-             f"library, built in {report['warm_start_aot']['build_s']:.1f} s)")
+             f"library, {_built_text(report['warm_start_aot'])})")
     report["parallel"] = B.parallel_cores()
     _say(f"parallel    two busy processes got {report['parallel']['cores']:.2f} cores' worth "
          f"(one alone {report['parallel']['solo_s']:.2f} s, two at once "
@@ -101,6 +101,10 @@ def _start_text(s: dict) -> str:
     if s["repeats"] == 1:
         return f"{s['seconds']:.2f} s (1 run)"
     return f"{s['seconds']:.2f} s (median of {s['repeats']}, {s['min']:.2f}-{s['max']:.2f} s)"
+
+
+def _built_text(s: dict) -> str:
+    return f"built in {s['build_s']:.1f} s" if s.get("built_now") else "built before this run"
 
 
 def _say(text: str) -> None:
@@ -434,8 +438,8 @@ def markdown(report: dict) -> str:
             f"- warm (numba cache filled): {_start_text(report['warm_start'])}"]
     lib = report.get("warm_start_aot")
     if lib:
-        out.append(f"- warm (engine library, `undertone build-engine`, built in "
-                   f"{lib['build_s']:.1f} s): {_start_text(lib)}" if "error" not in lib else
+        out.append(f"- warm (engine library, `undertone build-engine`, {_built_text(lib)}): "
+                   f"{_start_text(lib)}" if "error" not in lib else
                    f"- warm (engine library): not measured: {lib['error']}")
     if "cold_start" in report:
         out.append(f"- cold (empty cache, two compile helpers): "

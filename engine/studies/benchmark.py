@@ -310,14 +310,16 @@ def start_up_s(*, repeats: int = 3, cold: bool = False, helpers: bool = True,
     ``cold``: an empty numba cache and no engine library every time (everything
     compiles); warm: the project's normal numba cache, filled first. ``aot``: the
     warm start with the engine library (``undertone build-engine``; built first if
-    missing, its build time in ``build_s``); without, the library is switched off
+    missing: ``built_now``, and the time in ``build_s``); without, the library is switched off
     (``UNDERTONE_AOT=0``) and numba's cache is what is loaded. ``helpers=False``
     compiles in the engine's process only (``UNDERTONE_PREBUILD=0``; see
     engine.prebuild). ``backend``: which kernels the probe ran."""
     report = {}
     if aot and not cold:
         from ..adapters import engine_lib
+        from ..runtime import aot as library
 
+        report["built_now"] = not all(p.exists() for p in library.paths())
         t0 = time.perf_counter()
         engine_lib.build()
         report["build_s"] = time.perf_counter() - t0
