@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import atexit
 import functools
 import os
+import shutil
 import sys
 import tempfile
 
@@ -20,6 +22,7 @@ os.environ.pop("UNDERTONE_PRESET_DIR", None)
 # ... and no engine library the developer built (undertone build-engine): engines run
 # numba's kernels unless a test builds a library itself (tests/test_aot.py).
 os.environ["UNDERTONE_AOT_DIR"] = tempfile.mkdtemp(prefix="undertone-test-aot-")
+atexit.register(shutil.rmtree, os.environ["UNDERTONE_AOT_DIR"], True)
 
 from undertone.engine.studies import analysis as A  # noqa: E402
 from undertone.engine.model import presets

@@ -17,9 +17,10 @@ PART = re.compile(r"^  (.+?)\s+[\d.]+-\s*[\d.]+ s\s+pitch\s+([\d.]+) Hz \(.*?; (
 BETA = 0.1                          # the demo's bow position (presets/demos/alf-slide.toml)
 
 
-def _undertone(*args, cwd, timeout=600):
+def _undertone(*args, cwd, timeout=600, env=None):
     return subprocess.run([UNDERTONE, *map(str, args)], cwd=cwd, capture_output=True,
-                          text=True, timeout=timeout)
+                          text=True, timeout=timeout,
+                          env=None if env is None else dict(os.environ, **env))
 
 
 def test_demo_plays_helmholtz_then_alf2_then_alf3(tmp_path):
@@ -42,7 +43,10 @@ def test_demo_plays_helmholtz_then_alf2_then_alf3(tmp_path):
 
 
 def test_bench_quick_reports_figures_in_their_units(tmp_path):
-    proc = _undertone("bench", "--quick", "--json", "b.json", cwd=tmp_path, timeout=900)
+    # the engine library it builds goes to a folder of its own, not the session's (where
+    # other tests' engines would then find it)
+    proc = _undertone("bench", "--quick", "--json", "b.json", cwd=tmp_path, timeout=900,
+                      env={"UNDERTONE_AOT_DIR": str(tmp_path / "engine-lib")})
     assert proc.returncode == 0, proc.stderr
     report = json.loads((tmp_path / "b.json").read_text())
     assert report["quick"] is True

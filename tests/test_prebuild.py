@@ -70,7 +70,8 @@ print(json.dumps(out))
 def _probe(cache_dir, mode="plain", **extra):
     env = dict(os.environ)
     env.pop("UNDERTONE_PREBUILD", None)
-    env.update(NUMBA_CACHE_DIR=str(cache_dir), **extra)
+    # numba's cold start is what is measured: never an engine library (runtime.aot)
+    env.update(NUMBA_CACHE_DIR=str(cache_dir), UNDERTONE_AOT="0", **extra)
     run = subprocess.run([sys.executable, "-c", PROBE, mode], cwd=ROOT, env=env,
                          capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr[-2000:]
