@@ -35,9 +35,8 @@ def run(args) -> int:
             print(f"removed {path}")
         return 0
     say = (lambda *_: None) if args.quiet else (lambda text: print(text, flush=True))
-    so, _ = aot.paths()
-    if so.exists() and aot.paths()[1].exists() and not args.force:
-        print(f"up to date: {so}")
+    if aot.built() and not args.force:
+        print(f"up to date: {aot.paths()[0]}")
         return 0
     t0 = time.perf_counter()
     path = engine_lib.build(force=args.force, progress=say)

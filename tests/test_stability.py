@@ -45,7 +45,7 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from undertone.engine.kernels import string_modal as K
+from undertone.engine.kernels import modal_layout as K
 from undertone.engine.model import params as P
 from undertone.engine.model import presets
 from undertone.engine.runtime.voice import BowedString

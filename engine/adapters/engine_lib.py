@@ -29,9 +29,10 @@ SHIM_C = HERE / "engine_lib.c"
 LAYOUT_PRESET = "violin"      # any preset: the engine's arrays have one layout for all
 
 
-def manifest(specs, scalars, names, arrays, lanes: int) -> dict:
-    """The table the library's entries read, in order, and how to fill it."""
-    engine_arrays = {s.name for s in specs} & set(names)
+def manifest(specs, scalars, names, extra, lanes: int) -> dict:
+    """The table the library's entries read, in order, and how to fill it. ``extra``:
+    the table's arrays the engine does not own (the MIDI translator's), by name; the
+    library needs their shapes only (the engine never calls its MIDI entry)."""
     return {
         "format": aot.FORMAT,
         "lanes": int(lanes),
@@ -39,8 +40,7 @@ def manifest(specs, scalars, names, arrays, lanes: int) -> dict:
         "fconst": [n for n in names if n in scalars and scalars[n][0] == "f"],
         "iconst": [n for n in names if n in scalars and scalars[n][0] == "i"],
         "table": [[s.name, str(s.dtype), int(s.ndim)] for s in specs],
-        "extra": [[s.name, str(s.dtype), list(arrays[s.name].shape)] for s in specs
-                  if s.name not in engine_arrays and s.name not in ("fconst", "iconst")],
+        "extra": [[name, str(arr.dtype), list(arr.shape)] for name, arr in extra.items()],
     }
 
 
@@ -59,14 +59,14 @@ def build(*, force: bool = False, progress=None) -> Path:
 
     cc = toolchain.find_compiler()
     so, js = aot.paths()
-    if js.exists() and so.exists() and not force:
+    if aot.built() and not force:
         return so
     t0 = time.perf_counter()
     say("probing the engine's arrays")
     inst = presets.load_instrument(LAYOUT_PRESET)
     specs, scalars = native_core.probe_layout(inst)
-    arrays, _ = native_core._state(native_core._activated(inst, 48000.0, native_core.UT_MAX_BLOCK,
-                                                          native_core.UT_MAX_EVENTS), inst)
+    tstate, tfloat, maps = native_core._translator(inst)
+    extra = {"tstate": tstate, "tfloat": tfloat, "maps": maps}
     names = native_core._engine_names()
     so.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="undertone-engine-lib-", dir=so.parent) as tmp:
@@ -84,7 +84,7 @@ def build(*, force: bool = False, progress=None) -> Path:
         if proc.returncode != 0:
             raise UndertoneError(f"linking the engine library failed: "
                                  f"{(proc.stderr or proc.stdout).strip().splitlines()[-1:]}")
-        info = manifest(specs, scalars, names, arrays, lanes_simd.LANES)
+        info = manifest(specs, scalars, names, extra, lanes_simd.LANES)
         info.update(key=aot.library_key(), build_s=round(time.perf_counter() - t0, 2),
                     kernels_cached=bool(report.get("cached")), built=time.time())
         os.replace(lib, so)

@@ -105,6 +105,11 @@ def paths(key: str | None = None) -> tuple[Path, Path]:
     return stem.with_suffix(".so"), stem.with_suffix(".json")
 
 
+def built(key: str | None = None) -> bool:
+    """Whether the library for ``key`` (default: this host's) and its manifest exist."""
+    return all(path.exists() for path in paths(key))
+
+
 class Library:
     """A built library and its manifest (the table's layout); binds engines to it."""
 
@@ -150,10 +155,9 @@ def find(dtype):
     """The library for an engine of ``dtype`` lanes, or None."""
     if np.dtype(dtype) != np.float64 or not enabled():
         return None
-    so, js = paths()
-    if not js.exists():
+    if not built():
         return None
-    return _library(str(so), str(js))
+    return _library(*map(str, paths()))
 
 
 class NativeKernels:
@@ -165,9 +169,9 @@ class NativeKernels:
         self._dll = dll
         self._engine = engine
         m = library.manifest
-        args = dict(zip(m["engine_args"], engine._process_args))
-        if len(args) != len(engine._process_args) or len(m["engine_args"]) != len(args):
+        if len(m["engine_args"]) != len(engine._process_args):
             raise ValueError("engine_process's arguments differ from the library's")
+        args = dict(zip(m["engine_args"], engine._process_args))
         fconst = np.array([float(args[n]) for n in m["fconst"]] or [0.0])
         iconst = np.array([int(args[n]) for n in m["iconst"]] or [0], dtype=np.int64)
         extra = {n: np.zeros(shape, dtype=dt) for n, dt, shape in m["extra"]}

@@ -121,7 +121,7 @@ class Engine:
                 self._allocate(float(sample_rate_hz), max_block, channels, max_events,
                                numba_width(self.lane_dtype))
             self.kernels = NumbaKernels(self)
-        self.prebuild_status = getattr(self.kernels, "prebuild_status", [])
+        self.prebuild_status = self.kernels.prebuild_status
         self.kernels.init()
         self.active = True
         self._warm()

@@ -319,7 +319,7 @@ def start_up_s(*, repeats: int = 3, cold: bool = False, helpers: bool = True,
         from ..adapters import engine_lib
         from ..runtime import aot as library
 
-        report["built_now"] = not all(p.exists() for p in library.paths())
+        report["built_now"] = not library.built()
         t0 = time.perf_counter()
         engine_lib.build()
         report["build_s"] = time.perf_counter() - t0
