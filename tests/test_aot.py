@@ -194,11 +194,11 @@ def test_build_engine_says_up_to_date_then_removes(library, capsys):
 
 def test_jack_skips_the_extra_compile_only_when_nothing_would_compile(library, monkeypatch):
     # JackStream compiles an inactive engine's kernels before libjack's threads exist
-    # (helpers fork only from a one-thread process); with an engine library and the
-    # callback in numba's cache nothing is compiled, so that step is skipped.
+    # (helpers fork only from a one-thread process); with an engine library, which holds
+    # the callbacks too, nothing is compiled, so that step is skipped.
     from undertone.engine.adapters import jack_rt
 
-    jack_rt.entry_points("float64")          # the callback, compiled or loaded: cached
+    assert jack_rt.entry_points("float64")["process"].name == "ute_jack_process"
     eng = Engine(presets.load_instrument("violin"))
     assert jack_rt._starts_warm(eng) is True
     assert jack_rt._starts_warm(Engine(presets.load_instrument("violin"), "float32")) is False
@@ -218,3 +218,105 @@ def test_a_midi_render_with_the_library_never_imports_numba(library, tmp_path):
                          text=True, cwd=tmp_path, timeout=300)
     assert out.stdout.split()[-4:] == ["status", "0", "numba", "False"], out.stderr[-500:]
     assert wav.stat().st_size > 48000
+
+
+# --- the real-time callbacks from the library ---------------------------------------------------
+def _offline_periods(preset, driver, periods=60, frames=128):
+    """``periods`` offline callback periods of ``driver`` ("jack" or "portaudio") through
+    the entries the back end in force gives, with notes, a controller, a bend and
+    note-offs as MIDI; the output, and the callback's back end."""
+    from undertone.engine.adapters import jack_rt as J
+    from undertone.engine.adapters import portaudio_rt as PR
+
+    eng = Engine(presets.load_instrument(preset))
+    eng.activate(48000.0, frames, 2)
+    state = J.CallbackState(eng)
+    key = int(round(eng.vflt[:, EB.VF_OPEN_KEY].min()))
+    midi = {0: [(5, bytes((0x90, key, 100)))], 3: [(70, bytes((0x90, key + 7, 80)))],
+            10: [(0, bytes((0xB0, 1, 90))), (64, bytes((0xE0, 0, 80)))],
+            periods // 2: [(17, bytes((0x80, key, 0))), (99, bytes((0x80, key + 7, 0)))]}
+    if driver == "portaudio":
+        PR.bind_portaudio(state, 2, 48000.0)
+        run = lambda msgs: PR.run_offline(state, frames, msgs)          # noqa: E731
+    else:
+        entry = J.entry_points()["process"]
+        run = lambda msgs: state.run_offline(entry, frames, msgs)       # noqa: E731
+    out = np.concatenate([run(midi.get(p, [])) for p in range(periods)])
+    return out, state.calls.backend
+
+
+@pytest.mark.parametrize("preset, driver", [("violin", "jack"), ("kimura-octave", "jack"),
+                                            ("poly-pad", "portaudio")])
+def test_the_library_callbacks_give_numbas_samples_bit_for_bit(library, monkeypatch, preset,
+                                                              driver):
+    lib, backend = _offline_periods(preset, driver)
+    assert backend == "aot"
+    monkeypatch.setenv("UNDERTONE_AOT", "0")
+    jit, backend = _offline_periods(preset, driver)
+    assert backend == "numba"
+    assert np.max(np.abs(jit)) > 1e-3                       # the MIDI notes sounded
+    assert np.array_equal(lib, jit), np.max(np.abs(lib - jit))
+
+
+def test_the_library_rings_and_translator_reset_act_as_numbas(library, monkeypatch):
+    """The main-thread sides (post ring, MIDI ring, translator reset) leave the same
+    arrays whichever back end ran them, including a full ring refusing what does not fit."""
+    from undertone.engine.adapters import callback_layout as L
+    from undertone.engine.adapters import jack_rt as J
+
+    def run():
+        eng = Engine(presets.load_instrument("violin"))
+        eng.activate(48000.0, 128, 2)
+        st = J.CallbackState(eng)
+        rows = np.arange(3 * EB.EV_FIELDS, dtype=np.float64).reshape(3, EB.EV_FIELDS)
+        fitted = [st.post_rows(rows) for _ in range(L.POST_RING // 3 + 2)]
+        msg = np.array([0x90, 60, 100, 0], dtype=np.uint8)
+        pushed = [st.calls.mring_push(st.ctr, st.mring_t, st.mring_b, 1000 + i, msg, 3)
+                  for i in range(L.MIDI_RING + 2)]
+        entry = J.entry_points()["process"]
+        st.run_offline(entry, 128, [(0, bytes((0x90, 64, 90))), (1, bytes((0xE0, 0, 100)))])
+        before = st.tstate.copy(), st.tfloat.copy()
+        st.calls.reset_translator(st.tstate, st.tfloat)
+        return (st.calls.backend, fitted, pushed, st.ctr.copy(), st.post.copy(),
+                st.mring_t.copy(), st.mring_b.copy(), before, st.tstate.copy(), st.tfloat.copy())
+
+    lib = run()
+    monkeypatch.setenv("UNDERTONE_AOT", "0")
+    jit = run()
+    assert (lib[0], jit[0]) == ("aot", "numba")
+    assert lib[1] == jit[1] and sum(lib[1]) == L.POST_RING       # the ring took what fitted
+    assert lib[2] == jit[2] and sum(lib[2]) == L.MIDI_RING
+    for a, b in zip(lib[3:7] + lib[8:], jit[3:7] + jit[8:]):
+        assert np.array_equal(a, b)
+    # the reset really changed the translator (a note and a bend were sounding)
+    assert not np.array_equal(lib[7][0], lib[8]) or not np.array_equal(lib[7][1], lib[9])
+
+
+@pytest.fixture
+def jack_server():
+    running = shutil.which("jack_lsp") and subprocess.run(
+        ["jack_lsp"], capture_output=True, timeout=10).returncode == 0
+    if not running:
+        if os.environ.get("UNDERTONE_REQUIRE_JACK") == "1":
+            pytest.fail("no JACK server running (scripts/test.sh starts one)")
+        pytest.skip("no JACK server running; start one with: jackd -d dummy -r 48000 -p 128")
+
+
+def test_play_with_the_library_never_imports_numba(library, jack_server, tmp_path):
+    # the whole command against the JACK server: parser, preflight, engine, callback
+    stats = tmp_path / "stats.json"
+    script = ("import json, sys\n"
+              "from undertone.cli.main import main\n"
+              f"status = main(['play', '--driver', 'jack', '--client-name', 'ut_aot_play', "
+              f"'--duration', '0.5', '--stats', {str(stats)!r}])\n"
+              "print('status', status, 'numba', 'numba' in sys.modules, 'llvmlite',"
+              " 'llvmlite' in sys.modules)\n")
+    env = dict(os.environ, UNDERTONE_AOT_DIR=str(library))
+    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
+                         text=True, cwd=tmp_path, timeout=120)
+    assert out.stdout.split()[-6:] == ["status", "0", "numba", "False", "llvmlite", "False"], \
+        out.stderr[-800:]
+    data = json.loads(stats.read_text())
+    assert (data["callback_backend"], data["engine_backend"]) == ("aot", "aot")
+    assert data["stopped_cleanly"] is True
+    assert data["callbacks"] > 0.5 * 0.5 * data["sample_rate"] / data["buffer_size"]

@@ -1,4 +1,4 @@
-"""The rtmidi -> audio-callback MIDI ring (jack_rt._ring_period, engine/adapters/midi_ring.py).
+"""The rtmidi -> audio-callback MIDI ring (rt_kernels._ring_period, engine/adapters/midi_ring.py).
 
 Offline: the callback is called through its C entry as PortAudio calls it (not an
 offline period: the ring is read only by live periods), with arrival times on
@@ -20,6 +20,7 @@ from undertone.engine.adapters import _native as N
 from undertone.engine.adapters import jack_rt as J
 from undertone.engine.adapters import midi_ring as MR
 from undertone.engine.adapters import portaudio_rt as PR
+from undertone.engine.adapters import rt_kernels as RK
 from undertone.engine.model import presets
 from undertone.engine.runtime import events as E
 from undertone.engine.runtime.engine import Engine
@@ -55,7 +56,7 @@ def _rows(state, kind):
 
 @njit
 def _compiled_clock_ns(tab):
-    return J._clock_ns(tab)
+    return RK._clock_ns(tab)
 
 
 def test_the_callback_reads_the_clock_the_midi_thread_stamps_with():
@@ -97,7 +98,7 @@ def test_a_performance_counter_reads_in_ns_as_python_converts_it():
 
 @njit
 def _qpc_ns(count, freq):
-    return J.qpc_ns(count, freq)
+    return RK.qpc_ns(count, freq)
 
 
 def _arrivals_then_a_period(keys):
@@ -191,7 +192,7 @@ def test_ring_full_drops_controllers_and_waits_with_notes():
 def test_keeps_notes_twins_agree():
     from numba import njit
 
-    kernel = njit(J._keeps_notes)
+    kernel = njit(RK._keeps_notes)
     for msg in ((0x90, 60, 1), (0x80, 60, 0), (0xB0, 64, 0), (0xB0, 66, 0), (0xB0, 123, 0),
                 (0xB0, 1, 3), (0xE0, 0, 64), (0xD0, 3), (0xC0, 1), (0xA0, 60, 3)):
         arr = np.array(msg + (0,) * (4 - len(msg)), dtype=np.uint8)

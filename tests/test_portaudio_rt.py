@@ -40,9 +40,10 @@ import time
 import numpy as np
 import pytest
 
-from undertone.engine.adapters import _native as N
+from undertone.engine.adapters import _native_jit as N
 from undertone.engine.adapters import jack_rt as J
 from undertone.engine.adapters import portaudio_rt as PR
+from undertone.engine.adapters import rt_kernels as RK
 from undertone.engine.errors import DeviceError
 from undertone.engine.model import presets
 from undertone.engine.runtime.engine import Engine
@@ -83,15 +84,15 @@ def test_callback_code_never_takes_the_gil():
     finished callback call no Python C API: no numba_gil_ensure, PyErr_*, allocation."""
     from numba import njit
 
-    fresh = njit(**dict(J.CALLBACK, cache=False))(PR._pa_process.py_func)
-    fresh.compile(PR.PA_PROCESS_ARGS)
-    kernel_ir = fresh.inspect_llvm(PR.PA_PROCESS_ARGS)
+    fresh = njit(**dict(RK.CALLBACK, cache=False))(RK._pa_process.py_func)
+    fresh.compile(RK.PA_PROCESS_ARGS)
+    kernel_ir = fresh.inspect_llvm(RK.PA_PROCESS_ARGS)
     assert "engine_process" in kernel_ir and "translate_bytes" in kernel_ir
     assert "numba_gil_ensure" not in kernel_ir
     assert N.python_api_calls(kernel_ir) == []
-    fin = njit(**dict(J.CALLBACK, cache=False))(PR._pa_finished.py_func)
-    fin.compile(PR.PA_FINISHED_ARGS)
-    assert N.python_api_calls(fin.inspect_llvm(PR.PA_FINISHED_ARGS)) == []
+    fin = njit(**dict(RK.CALLBACK, cache=False))(RK._pa_finished.py_func)
+    fin.compile(RK.PA_FINISHED_ARGS)
+    assert N.python_api_calls(fin.inspect_llvm(RK.PA_FINISHED_ARGS)) == []
     for name, entry in PR.entry_points().items():
         assert "numba_gil_ensure" not in entry.llvm_ir, name
         assert N.python_api_calls(entry.llvm_ir) == [], name

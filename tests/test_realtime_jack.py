@@ -43,8 +43,9 @@ import pytest
 
 from undertone.engine.studies import analysis as A
 from undertone.engine.model import presets
-from undertone.engine.adapters import _native as N
+from undertone.engine.adapters import _native_jit as N
 from undertone.engine.adapters import jack_rt as J
+from undertone.engine.adapters import rt_kernels as RK
 from undertone.engine.runtime.engine import Engine
 from undertone.engine.errors import DeviceError
 from undertone.engine.runtime.events import EventBuffer
@@ -165,10 +166,10 @@ def test_callback_code_never_takes_the_gil():
     from numba import njit
 
     # The cached dispatcher hides its IR; compile the same function, same flags, uncached.
-    for process in (J._process, J._process32):          # float64 and float32 lanes
-        fresh = njit(**dict(J.CALLBACK, cache=False))(process.py_func)
-        fresh.compile(J.PROCESS_ARGS)
-        kernel_ir = fresh.inspect_llvm(J.PROCESS_ARGS)
+    for process in (RK._process, RK._process32):          # float64 and float32 lanes
+        fresh = njit(**dict(RK.CALLBACK, cache=False))(process.py_func)
+        fresh.compile(RK.PROCESS_ARGS)
+        kernel_ir = fresh.inspect_llvm(RK.PROCESS_ARGS)
         assert "engine_process" in kernel_ir and "translate_bytes" in kernel_ir
         assert "numba_gil_ensure" not in kernel_ir
         assert N.python_api_calls(kernel_ir) == []
@@ -177,10 +178,13 @@ def test_callback_code_never_takes_the_gil():
         for name, entry in J.entry_points(precision).items():
             assert "numba_gil_ensure" not in entry.llvm_ir, name
             assert N.python_api_calls(entry.llvm_ir) == [], name
-    for name in ("_xrun", "_shutdown", "_silent"):
-        f = njit(**dict(J.CALLBACK, cache=False))(getattr(J, name).py_func)
-        f.compile(J.ARG_ONLY)
-        assert N.python_api_calls(f.inspect_llvm(J.ARG_ONLY)) == [], name
+    # every other entry, the rings' and the translator's main-thread sides included
+    for key, (kernel, argtypes, _void) in RK.ENTRIES.items():
+        if kernel in (RK._process, RK._process32):
+            continue
+        f = njit(**dict(RK.CALLBACK, cache=False))(kernel.py_func)
+        f.compile(argtypes)
+        assert N.python_api_calls(f.inspect_llvm(argtypes)) == [], key
 
 
 def _midi_schedule_offline():

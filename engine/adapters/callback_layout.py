@@ -149,3 +149,18 @@ N_FCONST = 2
 U32_MASK = 0xFFFFFFFF
 OM_TIME = 0              # omidi_len columns: frame in the period, byte count
 OM_SIZE = 1
+
+# --- the C entries (rt_kernels.ENTRIES), by key: their exported names in the engine library --
+ENTRY_NAMES = {
+    "jack_process": "ute_jack_process",          # int(uint32_t nframes, void *table)
+    "jack_process_f32": "ute_jack_process_f32",  # the same, float32 lanes (numba only)
+    "jack_xrun": "ute_jack_xrun",                # int(void *counters)
+    "jack_shutdown": "ute_jack_shutdown",        # void(void *counters)
+    "jack_silent": "ute_jack_silent",            # void(const char *message)
+    "pa_process": "ute_pa_process",              # PaStreamCallback, userData = table
+    "pa_process_f32": "ute_pa_process_f32",
+    "pa_finished": "ute_pa_finished",            # void(void *table)
+    "post": "ute_post",                          # int64(ctr, post, post_rows, rows, n)
+    "mring_push": "ute_mring_push",              # int64(ctr, mt, mb, t_ns, msg, size)
+    "translator_reset": "ute_translator_reset",  # void(tstate, n, tfloat, n)
+}

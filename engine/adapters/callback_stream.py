@@ -110,4 +110,8 @@ class CallbackStream:
             "block_us_p50": float(p50),
             "block_us_p99": float(p99),
             "block_us_max": float(ctr[J.C_BLOCK_MAX_US]),
+            # what ran: the callback's and the engine block's back ends ("aot": the
+            # engine library; "numba")
+            "callback_backend": self.state.calls.backend,
+            "engine_backend": getattr(getattr(self.engine, "kernels", None), "name", None),
         }

@@ -2,9 +2,9 @@
 
 ``build()`` makes ``runtime.aot``'s library: the native core's kernel object for
 this CPU (``plugin.native_core``: generated entries on a table of the engine's arrays,
-compiled by numba in a subprocess with an empty cache and emitted as one object;
-kept between builds in the plugin kernel cache, so a plugin build and this one
-share it), linked with ``engine_lib.c`` (the exported entries) into
+and the real-time callbacks of ``rt_kernels`` exported by name; compiled by numba in
+a subprocess with an empty cache and emitted as one object, kept between builds in
+the plugin kernel cache), linked with ``engine_lib.c`` (the exported entries) into
 ``engine-<key>.so``, then its manifest ``engine-<key>.json`` (the table's order and
 the lanes' width), written last.
 
@@ -27,6 +27,16 @@ from ..runtime import aot
 HERE = Path(__file__).resolve().parent
 SHIM_C = HERE / "engine_lib.c"
 LAYOUT_PRESET = "violin"      # any preset: the engine's arrays have one layout for all
+
+
+# The real-time callbacks, exported under their own names (callback_entries finds them).
+CALLBACKS_PY = '''
+
+from undertone.engine.adapters import rt_kernels as _RT
+from undertone.engine.adapters.callback_layout import ENTRY_NAMES as _NAMES
+
+EXPORTED = tuple((_NAMES[k], _RT.ENTRIES[k][0], _RT.ENTRIES[k][1]) for k in _RT.LIBRARY_ENTRIES)
+'''
 
 
 def manifest(specs, scalars, names, extra, lanes: int) -> dict:
@@ -72,7 +82,7 @@ def build(*, force: bool = False, progress=None) -> Path:
     with tempfile.TemporaryDirectory(prefix="undertone-engine-lib-", dir=so.parent) as tmp:
         tmp = Path(tmp)
         kernel_py = tmp / "core_kernels.py"
-        kernel_py.write_text(native_core.generate_kernels(specs, scalars))
+        kernel_py.write_text(native_core.generate_kernels(specs, scalars) + CALLBACKS_PY)
         say("compiling the kernels for this CPU (the long step: a minute or more, once)")
         report = native_core.compile_kernels(kernel_py, tmp / "core_kernels.o", "native",
                                              keep_ir=False, cache_dir=toolchain.kernel_cache_dir())

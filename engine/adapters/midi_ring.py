@@ -5,9 +5,10 @@ counters ``C_MR_*``): one Python thread polls python-rtmidi's ``get_message()``
 (never ``set_callback``: that runs Python inside RtMidi's own JACK process thread,
 shared/REALTIME.md) and publishes each message with its arrival time on the clock
 the callback reads (``_native.ring_clock``: CLOCK_MONOTONIC on Linux) through the
-compiled ``jack_rt._mring_push`` (a fenced single-producer/single-consumer ring).
-The audio callback (JACK or PortAudio) places each message one period after its
-arrival, at its frame (``jack_rt._ring_period``).
+compiled ``rt_kernels._mring_push`` (a fenced single-producer/single-consumer ring,
+called through its C entry: ``CallbackState.calls``). The audio callback (JACK or
+PortAudio) places each message one period after its arrival, at its frame
+(``rt_kernels._ring_period``).
 
 Arrival times: RtMidi stamps every message with the time since the previous one
 (its own clock, read when the message came in); the thread turns those deltas
@@ -52,7 +53,7 @@ KEEP_CC = (64, 66)
 
 
 def keeps_notes(data) -> bool:
-    """The Python twin of jack_rt._keeps_notes: never dropped by the ring."""
+    """The Python twin of rt_kernels._keeps_notes: never dropped by the ring."""
     if not data:
         return False
     kind = data[0] & 0xF0
@@ -75,8 +76,8 @@ class RingWriter:
         self._buf[: len(data)] = np.frombuffer(data, dtype=np.uint8)
         st = self.state
         while True:
-            if J._mring_push(st.ctr, st.mring_t, st.mring_b, int(arrival_ns), self._buf,
-                             len(data)):
+            if st.calls.mring_push(st.ctr, st.mring_t, st.mring_b, int(arrival_ns), self._buf,
+                                   len(data)):
                 return True
             if not keeps_notes(data):
                 st.ctr[J.C_MR_FULL] += 1

@@ -12,8 +12,9 @@ The same design as the JACK client (engine/adapters/jack_rt.py; measured facts i
 shared/REALTIME.md): a Python PortAudio callback (sounddevice) waits for the GIL
 whenever another Python thread runs and loses a third of its periods; a
 compiled callback registered with PortAudio directly does not. So the
-``PaStreamCallback`` is an ``@njit`` kernel behind a C entry point
-(``_native.CEntryPoint``, no numba cfunc wrapper: its error path takes the GIL),
+``PaStreamCallback`` is an ``@njit`` kernel (``rt_kernels._pa_process``; this module
+imports no numba) behind a C entry point (``_native_jit.CEntryPoint``, no numba
+cfunc wrapper: its error path takes the GIL; or the engine library's export),
 and its state is jack_rt's :class:`~engine.adapters.jack_rt.CallbackState`: one
 int64 table of array addresses, passed as PortAudio's ``userData``. The period
 itself is jack_rt's: ``_begin_period`` (stop request, posted rows) and
@@ -55,135 +56,31 @@ import threading
 import time
 
 import numpy as np
-from numba import carray, njit, types
 
 from ..errors import DeviceError, ParameterError
-from ..kernels import midi_kernel as MK
-from ..kernels._flags import helper
 from ..runtime import events as E
 from . import _native as N
 from . import _portaudio as P
+from . import callback_entries
 from . import jack_rt as J
 from .callback_stream import CallbackStream
 
 log = logging.getLogger(__name__)
 
 STALL_S = 1.0            # no callback for this long while started: the device is gone
-MISS_THRESHOLD = 0.75     # a call this many periods late counts as a missed period
 CLOSE_TIMEOUT_S = 0.5    # Pa_AbortStream + Pa_CloseStream, at most (see _close_stream)
 CHANNELS = 2
 
-_ULONG = types.uint64 if ctypes.sizeof(ctypes.c_ulong) == 8 else types.uint32
-# int PaStreamCallback(const void *input, void *output, unsigned long frameCount,
-#                      const PaStreamCallbackTimeInfo *timeInfo,
-#                      PaStreamCallbackFlags statusFlags, void *userData)   (portaudio.h)
-PA_PROCESS_ARGS = (types.voidptr, types.voidptr, _ULONG, types.voidptr, _ULONG,
-                   types.voidptr)
-# void PaStreamFinishedCallback(void *userData)
-PA_FINISHED_ARGS = (types.voidptr,)
-TI_OUTPUT_DAC = 2        # PaStreamCallbackTimeInfo: inputBufferAdcTime, currentTime, outputBufferDacTime
 PA_CALLBACK = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_ulong,
                                ctypes.c_void_p, ctypes.c_ulong, ctypes.c_void_p)
-NS_PER_US = 1000
-US_PER_S = 1_000_000
-
-
-@njit(**J.CALLBACK)
-def _pa_process(inp, outp, frames, time_info, flags, arg):
-    """[audio-thread] PortAudio's stream callback, float64 lanes."""
-    return _pa_period(outp, frames, time_info, flags, arg, np.float64(0.0))
-
-
-@njit(**J.CALLBACK)
-def _pa_process32(inp, outp, frames, time_info, flags, arg):
-    """[audio-thread] PortAudio's stream callback, float32 lanes."""
-    return _pa_period(outp, frames, time_info, flags, arg, np.float32(0.0))
-
-
-@helper
-def _pa_period(outp, frames, time_info, flags, arg, marker):
-    """[audio-thread] ``frames`` interleaved frames filled (``marker``: the lanes' float
-    type)."""
-    tab = carray(arg, (J.TABLE_SIZE,), np.int64)
-    ctr = J._i64_1(tab, J.S_CTR)
-    offline = ctr[J.C_OFFLINE] != 0
-    t0 = 0
-    n = np.int64(frames)
-    events = J._f64_2(tab, J.S_EVENTS)
-    now_ns = np.int64(0)
-    if not offline:
-        now_ns = J._clock_ns(tab)
-        t0 = now_ns // NS_PER_US
-        if np.int64(flags) & P.PA_OUTPUT_UNDERFLOW:
-            ctr[J.C_XRUNS] += 1
-        # Missed periods: the DAC time of buffer k is the first one's plus k periods
-        # (the block size is fixed), unless the host ran periods without us. Hosts
-        # compute these times from a clock read at call time, so a late call looks
-        # like a jump and the next one like a step back: count how far behind the
-        # stream is at most (a running maximum, so a late call is not counted twice),
-        # from MISS_THRESHOLD periods late on.
-        ti = carray(time_info, (3,), np.float64)
-        frame = np.int64(ti[TI_OUTPUT_DAC] * tab[J.T_RATE_HZ] + 0.5)
-        if ctr[J.C_CALLBACKS] == 0:
-            ctr[J.C_FIRST_FRAME] = frame
-        elif n > 0:
-            periods = np.int64(np.floor((frame - ctr[J.C_FIRST_FRAME]) / n
-                                        + (1.0 - MISS_THRESHOLD)))
-            behind = periods - ctr[J.C_CALLBACKS]
-            if behind > ctr[J.C_MISSED]:
-                lost = behind - ctr[J.C_MISSED]
-                ctr[J.C_MISSED] = behind
-                misses = J._i64_2(tab, J.S_MISSES)
-                row = ctr[J.C_MISS_EVENTS] % misses.shape[0]
-                misses[row, 0] = frame
-                misses[row, 1] = lost
-                ctr[J.C_MISS_EVENTS] += 1
-        ctr[J.C_LAST_FRAME] = frame
-
-    stage, n_ev = J._begin_period(tab, ctr, events, offline)
-    if offline:
-        n_ev = J._offline_midi(tab, ctr, events, n_ev)
-    else:
-        n_ev = J._ring_period(tab, ctr, events, n_ev, n, now_ns)
-    J._render_period(tab, ctr, n, events, n_ev, stage, offline, N.address_of(outp), marker)
-
-    if not offline:
-        dt = J._clock_ns(tab) // NS_PER_US - t0
-        ring = J._i64_1(tab, J.S_RING)
-        ring[ctr[J.C_CALLBACKS] % ring.shape[0]] = dt
-        if dt > ctr[J.C_BLOCK_MAX_US]:
-            ctr[J.C_BLOCK_MAX_US] = dt
-        ctr[J.C_CALLBACKS] += 1
-    return np.int32(P.PA_CONTINUE)
-
-
-@njit(**J.CALLBACK)
-def _pa_finished(arg):
-    """[any-thread] PortAudio's stream-finished callback: without our stop request,
-    the device went away."""
-    ctr = carray(arg, (J.N_COUNTERS,), np.int64)
-    if ctr[J.C_STOP_REQ] == 0:
-        ctr[J.C_SHUTDOWN] = 1
-
-
-_ENTRIES: dict = {}
-_PROCESS = {"float64": (_pa_process, "undertone_pa_process"),
-            "float32": (_pa_process32, "undertone_pa_process_f32")}
 
 
 def entry_points(precision: str = "float64") -> dict:
-    """[main-thread] The C entries, compiled (or loaded) once per process: "process" (a
-    PaStreamCallback for an engine of ``precision``) and "finished" (a
-    PaStreamFinishedCallback)."""
-    if precision not in _ENTRIES:
-        J.common_entries()              # the post ring's main-thread side
-        if "finished" not in _ENTRIES:
-            _ENTRIES["finished"] = N.CEntryPoint(_pa_finished, PA_FINISHED_ARGS,
-                                                 "undertone_pa_finished", void_return=True)
-        fn, name = _PROCESS[precision]
-        _ENTRIES[precision] = {"process": N.CEntryPoint(fn, PA_PROCESS_ARGS, name),
-                               "finished": _ENTRIES["finished"]}
-    return _ENTRIES[precision]
+    """[main-thread] The C entries for an engine of ``precision`` (the engine library's,
+    else numba's; see callback_entries): "process" (a PaStreamCallback) and "finished"
+    (a PaStreamFinishedCallback)."""
+    calls = callback_entries.entries(precision)
+    return {"process": calls.get("pa_process"), "finished": calls.get("pa_finished")}
 
 
 def bind_portaudio(state: J.CallbackState, channels: int, sample_rate_hz: float) -> None:
@@ -257,10 +154,7 @@ class PortAudioStream(CallbackStream):
         warm = min(self.block_size, self.state.oout.shape[0])
         self.run_offline(warm, [(0, bytes((0xB0, 121, 0)))])
         self.state.post_rows(np.zeros((0, E.EV_FIELDS)))
-        self.engine.reset()
-        MK.reset_translator(self.state.tstate, self.state.tfloat)
-        self.state.tstate[MK.T_DROPPED] = 0
-        self.state.reset_counters()
+        self.state.reset_after_warm()
         pa = self._pa
         params = P.output_parameters(self.device, self.channels)
         stream = ctypes.c_void_p()

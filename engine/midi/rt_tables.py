@@ -1,7 +1,8 @@
 """The real-time MIDI translator's arrays, built from MidiTranslator's mappings.
 
 ``kernels/midi_kernel.translate_bytes`` turns MIDI bytes into engine events
-inside the audio callback; its state and mapping table are plain arrays, made
+inside the audio callback; its state and mapping table are plain arrays (laid out
+in ``kernels/midi_layout``, which imports no numba), made
 here from the same arguments ``engine.midi.MidiTranslator`` takes (and validated
 by it, so both refuse the same input with the same message). [main-thread]
 """
@@ -11,7 +12,7 @@ import numpy as np
 from ..runtime import events as E
 from . import translator as M
 from ..model import params as P
-from ..kernels import midi_kernel as K
+from ..kernels import midi_layout as K
 
 
 def kernel_numbers_disagree() -> list[str]:
@@ -32,10 +33,13 @@ def kernel_numbers_disagree() -> list[str]:
 
 
 def build_translator(mappings=M.DEFAULT_MAPPINGS, *, pitch_bend_range_semitones: float = 2.0,
-                     mpe: bool = False, mpe_bend_range_semitones: float = 48.0):
+                     mpe: bool = False, mpe_bend_range_semitones: float = 48.0, reset=None):
     """Validate like :class:`.translator.MidiTranslator` (same arguments, same
     ParameterError messages) and return ``(tstate, tfloat, maps)``, reset.
-    [main-thread]"""
+
+    ``reset(tstate, tfloat)``: the compiled translator's reset to run (a real-time
+    stream passes its back end's, so that a start with the engine library never loads
+    numba); default ``midi_kernel.reset_translator``. [main-thread]"""
     wrong = kernel_numbers_disagree()
     if wrong:
         raise RuntimeError("kernels/midi_kernel.py disagrees with the engine: " + "; ".join(wrong))
@@ -75,5 +79,7 @@ def build_translator(mappings=M.DEFAULT_MAPPINGS, *, pitch_bend_range_semitones:
     tstate[K.T_N_MAPS] = len(spec.mappings)
     tfloat[K.F_BEND_RANGE_DEFAULT] = spec.pitch_bend_range_semitones
     tfloat[K.F_MPE_BEND_RANGE_DEFAULT] = spec.mpe_bend_range_semitones
-    K.reset_translator(tstate, tfloat)
+    if reset is None:
+        from ..kernels.midi_kernel import reset_translator as reset
+    reset(tstate, tfloat)
     return tstate, tfloat, maps

@@ -8,7 +8,9 @@ The library is the native core's kernel object (``adapters.plugin.native_core``:
 numba's own code for this CPU, so the same samples as the JIT bit for bit) with four
 exported entries, ``ute_process``, ``ute_init``, ``ute_reset`` and ``ute_midi``. Each
 takes a table of the engine's arrays (4 int64 per array: address, then up to three
-dimensions), in the order ``<key>.json`` lists them.
+dimensions), in the order ``<key>.json`` lists them. It also exports the real-time
+callbacks (``adapters.rt_kernels``, named in ``callback_layout.ENTRY_NAMES``), which
+``adapters.callback_entries`` hands to JACK and PortAudio.
 
 Found by a key of everything the code depends on (:func:`library_key`): the kernel
 sources, numba's and llvmlite's installs, Python, the CPU and the math flags. Any
@@ -40,9 +42,12 @@ import numpy as np
 ENGINE_DIR = Path(__file__).resolve().parents[1]
 CHANNELS = 2                 # the kernel object's output is frames x 2 (UT_CHANNELS)
 # What the compiled code depends on, besides the kernels: the entries' generator and
-# compiler (native_core), the table's views (_native) and this library's builder.
+# compiler (native_core), the table's views and intrinsics (_native, _native_jit), the
+# real-time callbacks and their layout (rt_kernels, callback_layout, the PortAudio and
+# event constants they read) and this library's builder.
 DEPENDS = ("adapters/_native.py", "adapters/plugin/native_core.py", "adapters/engine_lib.py",
-           "adapters/engine_lib.c")
+           "adapters/engine_lib.c", "adapters/_native_jit.py", "adapters/rt_kernels.py",
+           "adapters/callback_layout.py", "adapters/_portaudio.py", "runtime/events.py")
 FORMAT = 1                   # of <key>.json
 
 
@@ -130,6 +135,13 @@ class Library:
                 getattr(dll, name).restype = None
             self._dll = dll
         return self._dll
+
+    def address_of(self, name: str) -> int:
+        """The address of the exported function ``name`` (0 if the library has none)."""
+        try:
+            return int(ctypes.cast(getattr(self._load(), name), ctypes.c_void_p).value or 0)
+        except (AttributeError, OSError):
+            return 0
 
     def bind(self, engine):
         """``NativeKernels`` on ``engine``'s arrays, or None if they do not match the

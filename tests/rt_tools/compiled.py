@@ -17,8 +17,9 @@ from numba import types
 from numba.extending import intrinsic
 
 from undertone.engine.adapters import _native as N
+from undertone.engine.adapters import _native_jit as NJ
 
-_I8P, _I32, _I64, _fn = N._I8P, N._I32, N._I64, N._fnptr
+_I8P, _I32, _I64, _fn = NJ._I8P, NJ._I32, NJ._I64, NJ._fnptr
 
 
 @intrinsic

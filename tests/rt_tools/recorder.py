@@ -42,7 +42,7 @@ import sys
 import numpy as np
 from numba import carray, cfunc, njit, types
 
-from undertone.engine.adapters import _native as N
+from undertone.engine.adapters import _native_jit as N
 
 from compiled import Client
 

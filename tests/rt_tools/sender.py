@@ -39,7 +39,7 @@ import time
 import numpy as np
 from numba import carray, cfunc, njit, types
 
-from undertone.engine.adapters import _native as N
+from undertone.engine.adapters import _native_jit as N
 
 from compiled import Client, call_midi_write, call_void_ptr
 

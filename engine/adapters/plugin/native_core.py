@@ -501,7 +501,7 @@ JACK callback does. Compiled ahead of time by native_core (never called from Pyt
 import numpy as np
 from numba import carray, njit
 
-from undertone.engine.adapters._native import voidptr
+from undertone.engine.adapters._native_jit import voidptr
 from undertone.engine.kernels import engine_block as EB
 from undertone.engine.kernels import midi_kernel as MK
 from undertone.engine.kernels import string_lanes as SL
@@ -633,6 +633,11 @@ def _compile_kernels_here(kernel_py: str, out_obj: str, out_ll: str | None, cpu:
         ("utk_reset", mod.core_reset, (vp,)),
         ("utk_init", mod.core_init, (vp,)),
     )
+    # More entries a kernel module may declare, exported under their own names (the
+    # engine library's real-time callbacks): (C name, dispatcher, argument types).
+    exported = tuple(getattr(mod, "EXPORTED", ()))
+    entries += exported
+    exported_names = {name for name, _disp, _args in exported}
     ctx = cpu_target.target_context
     codegen = ctx.codegen()
     module = ctx.create_module("undertone_core_entries")
@@ -670,17 +675,18 @@ def _compile_kernels_here(kernel_py: str, out_obj: str, out_ll: str | None, cpu:
     for f in final.functions:
         if f.is_declaration:
             continue
-        if f.name in ENTRIES:
+        if f.name in ENTRIES or f.name in exported_names:
             f.linkage = "external"
-            f.visibility = "hidden"
+            f.visibility = "default" if f.name in exported_names else "hidden"
             kept.add(f.name)
         else:
             f.linkage = "internal"
     for g in final.global_variables:
         if not g.is_declaration:
             g.linkage = "internal"
-    if kept != set(ENTRIES):
-        raise RuntimeError(f"entries missing from the final module: {set(ENTRIES) - kept}")
+    wanted = set(ENTRIES) | exported_names
+    if kept != wanted:
+        raise RuntimeError(f"entries missing from the final module: {wanted - kept}")
     cpu_name, features = _cpu_options(cpu)
     target = ll.Target.from_triple(final.triple or ll.get_process_triple())
     tm = target.create_target_machine(cpu=cpu_name, features=features, opt=3, reloc="pic",

@@ -1,0 +1,124 @@
+"""The real-time callbacks' C entries, from the engine library or from numba (no numba here).
+
+Every entry the streams need (JACK's and PortAudio's callbacks, and the main-thread
+sides of the rings: posting rows, pushing a MIDI message, resetting the MIDI
+translator) is a C function of ``rt_kernels``, named by its key in
+``callback_layout.ENTRY_NAMES``. :func:`entries` gives them for an engine of one
+precision from one of two back ends:
+
+- ``"aot"``: the engine library (``undertone build-engine``) holds them compiled
+  ahead of time for this host, float64 lanes only. Looking them up costs a dlsym
+  each, so ``undertone play`` with a library never imports numba.
+- ``"numba"``: ``rt_kernels`` compiled (or loaded from numba's cache) behind
+  ``_native_jit.CEntryPoint``, one entry on first use.
+
+Both are numba's own code for the same sources, so the same samples bit for bit
+(tests/test_aot.py compares them). The main-thread sides are called through
+ctypes whichever back end runs (ctypes releases the GIL for the call).
+[main-thread]
+"""
+
+from __future__ import annotations
+
+import ctypes
+
+import numpy as np
+
+from ..runtime import aot
+from .callback_layout import ENTRY_NAMES
+
+_I64, _VP = ctypes.c_int64, ctypes.c_void_p
+# The main-thread sides' C types (rt_kernels: _post_c, _mring_push_c, _translator_reset_c).
+_POST = ctypes.CFUNCTYPE(_I64, _VP, _VP, _I64, _VP, _I64)
+_MRING_PUSH = ctypes.CFUNCTYPE(_I64, _VP, _VP, _VP, _I64, _VP, _I64)
+_TRANSLATOR_RESET = ctypes.CFUNCTYPE(None, _VP, _I64, _VP, _I64)
+
+
+class LibraryEntry:
+    """One exported function of the engine library: its name and address."""
+
+    def __init__(self, name: str, address: int):
+        self.name = name
+        self.address = address
+
+
+class Entries:
+    """The C entries for engines of one precision, and the main-thread calls on them.
+
+    ``backend``: "aot" (``library``: the engine library's entries by key) or "numba"
+    (``library`` None). ``get(key)``: the entry (``.address`` for C); :meth:`post`,
+    :meth:`mring_push` and :meth:`reset_translator` call the rings' and the
+    translator's main-thread sides."""
+
+    def __init__(self, precision: str, library: dict | None):
+        self.precision = precision
+        self._lib = library
+        self.backend = "aot" if library is not None else "numba"
+        self._made: dict = {}
+        self._post = _POST(self.get("post").address)
+        self._mring_push = _MRING_PUSH(self.get("mring_push").address)
+        self._reset = _TRANSLATOR_RESET(self.get("translator_reset").address)
+
+    def get(self, key: str):
+        """The entry for ``key`` of ENTRY_NAMES (float32 engines: the "_f32" twin)."""
+        if self.precision == "float32" and key + "_f32" in ENTRY_NAMES:
+            key += "_f32"
+        if key not in self._made:
+            if self._lib is not None:
+                self._made[key] = self._lib[key]
+            else:
+                self._made[key] = _numba_entry(key)
+        return self._made[key]
+
+    def post(self, ctr: np.ndarray, post: np.ndarray, rows: np.ndarray) -> int:
+        """Publish ``rows`` (n x EV_FIELDS float64, C order) to the callback's post ring;
+        how many fitted."""
+        return int(self._post(ctr.ctypes.data, post.ctypes.data, post.shape[0],
+                              rows.ctypes.data, rows.shape[0]))
+
+    def mring_push(self, ctr, mt, mb, t_ns: int, msg: np.ndarray, size: int) -> int:
+        """[MIDI-thread] One message into the MIDI ring: 1 if it went in, 0 if full."""
+        return int(self._mring_push(ctr.ctypes.data, mt.ctypes.data, mb.ctypes.data,
+                                    t_ns, msg.ctypes.data, size))
+
+    def reset_translator(self, tstate: np.ndarray, tfloat: np.ndarray) -> None:
+        """The MIDI translator's reset (no notes, bends, RPNs), its drop count cleared."""
+        self._reset(tstate.ctypes.data, tstate.shape[0], tfloat.ctypes.data, tfloat.shape[0])
+
+
+def _library_entries(lib) -> dict | None:
+    """``lib``'s entries by key, or None when it lacks one of them."""
+    found = {}
+    for key, name in ENTRY_NAMES.items():
+        address = lib.address_of(name)
+        if address:
+            found[key] = LibraryEntry(name, address)
+    needed = [k for k in ENTRY_NAMES if not k.endswith("_f32")]
+    return found if all(k in found for k in needed) else None
+
+
+_NUMBA: dict = {}        # never dropped: C may hold their addresses as long as we run
+
+
+def _numba_entry(key: str):
+    if key not in _NUMBA:
+        from . import _native_jit as NJ
+        from . import rt_kernels as RK
+
+        kernel, argtypes, void = RK.ENTRIES[key]
+        _NUMBA[key] = NJ.CEntryPoint(kernel, argtypes, "undertone_" + key, void_return=void)
+    return _NUMBA[key]
+
+
+_CACHE: dict = {}        # by (precision, library): a library built later is used later
+
+
+def entries(precision: str = "float64") -> Entries:
+    """The entries for engines of ``precision``: the engine library's when one is built
+    for this host and holds them (float64 lanes), else numba's."""
+    lib = aot.find(np.float64) if precision == "float64" else None
+    key = (precision, None if lib is None else str(lib.path))
+    if key not in _CACHE:
+        found = _library_entries(lib) if lib is not None else None
+        _CACHE[key] = Entries(precision, found)
+    return _CACHE[key]
