@@ -285,7 +285,7 @@ def test_the_library_rings_and_translator_reset_act_as_numbas(library, monkeypat
     jit = run()
     assert (lib[0], jit[0]) == ("aot", "numba")
     assert lib[1] == jit[1] and sum(lib[1]) == L.POST_RING       # the ring took what fitted
-    assert lib[2] == jit[2] and sum(lib[2]) == L.MIDI_RING
+    assert lib[2] == jit[2] and lib[2].count(L.MR_PUSHED) == L.MIDI_RING
     for a, b in zip(lib[3:7] + lib[8:], jit[3:7] + jit[8:]):
         assert np.array_equal(a, b)
     # the reset really changed the translator (a note and a bend were sounding)

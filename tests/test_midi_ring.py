@@ -189,14 +189,27 @@ def test_ring_full_drops_controllers_and_waits_with_notes():
     assert state.ctr[J.C_MR_FULL] == 1
 
 
-def test_keeps_notes_twins_agree():
-    from numba import njit
-
-    kernel = njit(RK._keeps_notes)
-    for msg in ((0x90, 60, 1), (0x80, 60, 0), (0xB0, 64, 0), (0xB0, 66, 0), (0xB0, 123, 0),
-                (0xB0, 1, 3), (0xE0, 0, 64), (0xD0, 3), (0xC0, 1), (0xA0, 60, 3)):
-        arr = np.array(msg + (0,) * (4 - len(msg)), dtype=np.uint8)
-        assert bool(kernel(arr, len(msg))) == MR.keeps_notes(bytes(msg)), msg
+def test_a_full_ring_drops_note_less_messages_and_keeps_note_messages():
+    """The ring's one rule (rt_kernels._keeps_notes, through the push's C entry): with the
+    ring full, note on/off, sustain, sostenuto and channel-mode messages wait (MR_WAIT);
+    everything else is dropped and counted (MR_DROPPED, C_MR_FULL)."""
+    _, state = _state()
+    msg = np.zeros(J.MIDI_RING_BYTES, dtype=np.uint8)
+    calls = state.calls
+    fill = [calls.mring_push(state.ctr, state.mring_t, state.mring_b, i, msg, 3)
+            for i in range(J.MIDI_RING)]
+    assert fill == [J.MR_PUSHED] * J.MIDI_RING
+    kept = ((0x90, 60, 1), (0x80, 60, 0), (0x9F, 1, 0), (0xB0, 64, 0), (0xB0, 66, 0),
+            (0xB3, 120, 0), (0xB0, 123, 0), (0xB0, 127, 0))
+    dropped = ((0xB0, 1, 3), (0xB0, 65, 0), (0xB0, 119, 0), (0xE0, 0, 64), (0xD0, 3),
+               (0xC0, 1), (0xA0, 60, 3))
+    for expect, messages in ((J.MR_WAIT, kept), (J.MR_DROPPED, dropped)):
+        for m in messages:
+            msg[: len(m)] = m
+            got = calls.mring_push(state.ctr, state.mring_t, state.mring_b, 0, msg, len(m))
+            assert got == expect, m
+    assert state.ctr[J.C_MR_FULL] == len(dropped)
+    assert state.ctr[J.C_MR_HEAD] == J.MIDI_RING                 # nothing more went in
 
 
 # --- live: rtmidi's JACK API -> the ring -> our output, for both drivers ---------------------

@@ -77,7 +77,9 @@ class Entries:
                               rows.ctypes.data, rows.shape[0]))
 
     def mring_push(self, ctr, mt, mb, t_ns: int, msg: np.ndarray, size: int) -> int:
-        """[MIDI-thread] One message into the MIDI ring: 1 if it went in, 0 if full."""
+        """[MIDI-thread] One message into the MIDI ring: callback_layout.MR_PUSHED, or with
+        the ring full MR_DROPPED (a note-less message, counted) or MR_WAIT (a note message:
+        try again)."""
         return int(self._mring_push(ctr.ctypes.data, mt.ctypes.data, mb.ctypes.data,
                                     t_ns, msg.ctypes.data, size))
 

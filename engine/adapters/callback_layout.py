@@ -22,6 +22,10 @@ MR_SIZE = 1
 MR_FIELDS = 2
 MR_ROWS_PER_MSG = 2      # event rows a message may need, for the period's budget
 MR_DRIFT_NS = 2000       # the period clock follows late callbacks by this much per period
+# What pushing one message into the MIDI ring did (rt_kernels._mring_push_c):
+MR_PUSHED = 1            # it went in
+MR_DROPPED = 0           # the ring was full and the message has no note: dropped, counted
+MR_WAIT = 2              # the ring was full and the message ends or starts notes: try again
 
 # --- counters: int64, each written by one thread only ---------------------------------------
 C_CALLBACKS = 0          # audio: periods processed

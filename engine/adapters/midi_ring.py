@@ -48,18 +48,6 @@ log = logging.getLogger(__name__)
 POLL_S = 0.0003          # idle poll interval
 STALE_MAX = 100_000      # messages dropped at most when the thread starts
 PORT_CHECK_S = 1.0       # the port list is read at most this often (port loss)
-KEEP_STATUS = (0x80, 0x90)
-KEEP_CC = (64, 66)
-
-
-def keeps_notes(data) -> bool:
-    """The Python twin of rt_kernels._keeps_notes: never dropped by the ring."""
-    if not data:
-        return False
-    kind = data[0] & 0xF0
-    if kind in KEEP_STATUS:
-        return True
-    return kind == 0xB0 and len(data) >= 2 and (data[1] in KEEP_CC or data[1] >= 120)
 
 
 class RingWriter:
@@ -76,12 +64,10 @@ class RingWriter:
         self._buf[: len(data)] = np.frombuffer(data, dtype=np.uint8)
         st = self.state
         while True:
-            if st.calls.mring_push(st.ctr, st.mring_t, st.mring_b, int(arrival_ns), self._buf,
-                                   len(data)):
-                return True
-            if not keeps_notes(data):
-                st.ctr[J.C_MR_FULL] += 1
-                return False
+            done = st.calls.mring_push(st.ctr, st.mring_t, st.mring_b, int(arrival_ns),
+                                       self._buf, len(data))
+            if done != J.MR_WAIT:
+                return done == J.MR_PUSHED
             if stop is not None and stop.is_set():
                 return False
             time.sleep(0.0005)

@@ -633,13 +633,20 @@ def _post_c(ctrp, postp, post_rows, rowsp, n):
 
 @njit(**CALLBACK)
 def _mring_push_c(ctrp, mtp, mbp, t_ns, msgp, size):
-    """[MIDI-thread] ``_mring_push`` on raw arrays (MIDI_RING rows): 1 if the message went
-    in, 0 if the ring is full."""
+    """[MIDI-thread] ``_mring_push`` on raw arrays (MIDI_RING rows). A full ring drops a
+    note-less message (counted in C_MR_FULL) and never a note message (the caller waits
+    and tries again): MR_PUSHED, MR_DROPPED or MR_WAIT."""
     ctr = carray(ctrp, (N_COUNTERS,), np.int64)
     mt = carray(mtp, (MIDI_RING, MR_FIELDS), np.int64)
     mb = carray(mbp, (MIDI_RING, MIDI_RING_BYTES), np.uint8)
-    msg = carray(msgp, (max(size, 0),), np.uint8)
-    return _mring_push(ctr, mt, mb, t_ns, msg, max(size, 0))
+    n = max(size, 0)
+    msg = carray(msgp, (n,), np.uint8)
+    if _mring_push(ctr, mt, mb, t_ns, msg, n):
+        return MR_PUSHED
+    if _keeps_notes(msg, n):
+        return MR_WAIT
+    ctr[C_MR_FULL] += 1
+    return MR_DROPPED
 
 
 @njit(**CALLBACK)
