@@ -54,6 +54,17 @@ def _warm_aot() -> dict:
         return {"error": str(exc).splitlines()[0][:200]}
 
 
+def _play_start(aot: bool, repeats: int) -> dict:
+    """``undertone play``'s start (a private JACK server), or why it was not measured."""
+    from ..engine.errors import UndertoneError
+    from ..engine.studies import play_start
+
+    try:
+        return play_start.play_start_s(repeats=repeats, aot=aot)
+    except (UndertoneError, RuntimeError, OSError, subprocess.SubprocessError) as exc:
+        return {"error": str(exc).splitlines()[0][:200]}
+
+
 def run(args) -> int:
     for path, kinds in ((args.json, {".json": "JSON"}), (args.markdown, {".md": "MD"})):
         if path:
@@ -76,6 +87,14 @@ def run(args) -> int:
     else:
         _say(f"warm start  {_start_text(report['warm_start_aot'])} to the first block (engine "
              f"library, {_built_text(report['warm_start_aot'])})")
+    for key, aot in (("play_start_aot", True), ("play_start", False)):
+        report[key] = _play_start(aot, 3 if args.quick else 5)
+        label = "engine library" if aot else "numba's cache"
+        if "error" in report[key]:
+            _say(f"play start  {label}: not measured ({report[key]['error']})")
+        else:
+            _say(f"play start  {_start_text(report[key])} from launch to JACK running the "
+                 f"callback ({label}; callback/block back ends {report[key]['backend']})")
     report["parallel"] = B.parallel_cores()
     _say(f"parallel    two busy processes got {report['parallel']['cores']:.2f} cores' worth "
          f"(one alone {report['parallel']['solo_s']:.2f} s, two at once "
@@ -441,6 +460,12 @@ def markdown(report: dict) -> str:
         out.append(f"- warm (engine library, `undertone build-engine`, {_built_text(lib)}): "
                    f"{_start_text(lib)}" if "error" not in lib else
                    f"- warm (engine library): not measured: {lib['error']}")
+    for key, label in (("play_start_aot", "engine library"), ("play_start", "numba's cache")):
+        ps = report.get(key)
+        if ps:
+            out.append(f"- `undertone play`, launch to JACK running its callback ({label}): "
+                       f"{_start_text(ps)}, back ends {ps['backend']}" if "error" not in ps
+                       else f"- `undertone play` ({label}): not measured: {ps['error']}")
     if "cold_start" in report:
         out.append(f"- cold (empty cache, two compile helpers): "
                    f"{_start_text(report['cold_start'])}")

@@ -65,6 +65,11 @@ def test_bench_quick_reports_figures_in_their_units(tmp_path):
     assert (report["warm_start"]["backend"], report["warm_start_aot"]["backend"],
             report["cold_start"]["backend"]) == ("numba", "aot", "numba"), report
     assert report["warm_start_aot"]["build_s"] > 0
+    # `undertone play` against the bench's own JACK server, with and without the library:
+    # the callback and the block ran the back ends claimed (no numba with the library)
+    assert (report["play_start_aot"]["backend"], report["play_start"]["backend"]) == \
+        ("aot/aot", "numba/numba"), report
+    assert report["play_start_aot"]["repeats"] == report["play_start"]["repeats"] == 3
     cr = report["c_reference"]                  # the C reference of the same run
     assert cr["ns_per_sample"] > 0 and cr["grid_intervals"] == 116
     assert cr["ratio_128"] == report["ceilings"][0]["ceiling"] / cr["voices_128"]

@@ -1,0 +1,115 @@
+"""How long ``undertone play`` takes from its launch until JACK runs its callback.
+
+:func:`play_start_s` launches ``undertone play --driver jack`` in a fresh interpreter
+against a private JACK server (dummy driver, 48 kHz, 128 frames; started here and
+stopped at the end, so no other client shares it) and times the launch to the
+"playing" line, which play prints once its client is active: JACK's first period
+follows within one period (2.7 ms). The run's ``--stats`` say which back ends ran
+the callback and the engine block (``callback_backend``, ``engine_backend``).
+
+[main-thread] needs ``jackd`` and ``jack_wait`` (Debian: jackd2). No numba here.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+SERVER_TIMEOUT_S = 10
+PLAY_TIMEOUT_S = 120
+PLAY_SCRIPT = """
+import sys
+from undertone.cli.main import main
+sys.exit(main(["play", "--driver", "jack", "--client-name", "ut_play_start",
+               "--duration", "0.3", "--stats", sys.argv[1]]))
+"""
+
+
+def _start_server(name: str, log_path: str, env: dict) -> subprocess.Popen:
+    jackd, wait = shutil.which("jackd"), shutil.which("jack_wait")
+    if jackd is None or wait is None:
+        raise RuntimeError("needs jackd and jack_wait (Debian: apt-get install jackd2)")
+    argv = [jackd, "-n", name, "-R", "-d", "dummy", "-r", "48000", "-p", "128"]
+    with open(log_path, "ab") as log:
+        proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=env,
+                                start_new_session=True)
+    r = subprocess.run([wait, "-w", "-t", str(SERVER_TIMEOUT_S)], env=env, capture_output=True,
+                       text=True, timeout=SERVER_TIMEOUT_S + 5)
+    if r.returncode != 0 or proc.poll() is not None:
+        _stop(proc)
+        with open(log_path, errors="replace") as f:
+            tail = f.read()[-200:].strip().replace("\n", " | ")
+        raise RuntimeError(f"jackd -n {name} did not start: {tail or r.stdout.strip()}")
+    return proc
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def _one_start(env: dict, stats_path: str) -> tuple[float, dict]:
+    t0 = time.perf_counter()
+    play = subprocess.Popen([sys.executable, "-c", PLAY_SCRIPT, stats_path], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        first = play.stdout.readline()
+        elapsed = time.perf_counter() - t0
+        _, err = play.communicate(timeout=PLAY_TIMEOUT_S)
+    finally:
+        if play.poll() is None:
+            play.kill()
+            play.wait()
+    if not first.startswith("playing") or play.returncode != 0:
+        raise RuntimeError(f"undertone play did not start: {first.strip()} "
+                           f"{err.strip()[-200:]}")
+    with open(stats_path) as f:
+        return elapsed, json.load(f)
+
+
+def play_start_s(*, repeats: int = 5, aot: bool = True) -> dict:
+    """Seconds from launching ``undertone play`` to its client running, median of
+    ``repeats`` (after one launch that fills whatever cache it needs). ``aot``: with
+    the engine library (``undertone build-engine``; built first if missing, see
+    ``built_now`` and ``build_s``); without, ``UNDERTONE_AOT=0`` (numba's cache)."""
+    report = {}
+    if aot:
+        from ..adapters import engine_lib
+        from ..runtime import aot as library
+
+        report["built_now"] = not library.built()
+        t0 = time.perf_counter()
+        engine_lib.build()
+        report["build_s"] = time.perf_counter() - t0
+    env = dict(os.environ)
+    env.pop("UNDERTONE_AOT", None)
+    if not aot:
+        env["UNDERTONE_AOT"] = "0"
+    env["JACK_DEFAULT_SERVER"] = f"undertone-play-start-{os.getpid()}"
+    env["JACK_NO_START_SERVER"] = "1"
+    times, backends = [], set()
+    with tempfile.TemporaryDirectory(prefix="undertone-play-start-") as tmp:
+        server = _start_server(env["JACK_DEFAULT_SERVER"], os.path.join(tmp, "jackd.log"), env)
+        try:
+            for k in range(repeats + 1):
+                elapsed, stats = _one_start(env, os.path.join(tmp, f"stats-{k}.json"))
+                if k:                   # the first launch may have filled a cache
+                    times.append(elapsed)
+                backends.add(f"{stats['callback_backend']}/{stats['engine_backend']}")
+        finally:
+            _stop(server)
+    report.update(seconds=statistics.median(times), min=min(times), max=max(times),
+                  repeats=repeats, aot=aot, backend=",".join(sorted(backends)))
+    return report
