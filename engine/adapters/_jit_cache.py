@@ -3,9 +3,10 @@
 The JACK and PortAudio callbacks here are cached kernels that compile the kernels'
 code (and engine constants, e.g. the event layout) into them: a change there must
 drop them too (see kernels/_cache_guard.py): the kernels, and the engine layers
-whose constants they read. ``_native`` imports this first, and every adapter with
-numba code imports ``_native``, so the drop runs before any of them loads; the
-adapters without numba code (files, caches) never pay for it.
+whose constants they read. ``_native_jit`` imports this first, and every adapter with
+numba code (``rt_kernels``, the tests' tools) imports ``_native_jit``, so the drop runs
+before any of them loads; the adapters without numba code (the streams, files,
+caches) never pay for it.
 """
 
 import os
