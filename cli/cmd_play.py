@@ -131,7 +131,20 @@ def run(args) -> int:
     print(f"played {stats.get('seconds', 0):.1f} s: {stats.get('callbacks', 0)} callbacks, "
           f"{stats.get('xruns', 0)} xruns, {stats.get('midi_events', 0)} MIDI events, "
           f"block p99 {stats.get('block_us_p99', float('nan')):.0f} us")
+    if _library_would_help(stats, engine.precision):
+        print("tip: `undertone build-engine` (once, about a minute) compiles the engine for "
+              "this CPU; later starts of play and render then skip numba (about a second "
+              "quicker)")
     return 0
+
+
+def _library_would_help(stats: dict, precision: str) -> bool:
+    """numba ran the callback where an engine library could have (float64, this host's
+    own target, the library not switched off)."""
+    from ..engine.runtime import aot
+
+    return (stats.get("callback_backend") == "numba" and precision == "float64"
+            and aot.enabled())
 
 
 @dataclasses.dataclass

@@ -316,6 +316,7 @@ def test_play_with_the_library_never_imports_numba(library, jack_server, tmp_pat
                          text=True, cwd=tmp_path, timeout=120)
     assert out.stdout.split()[-6:] == ["status", "0", "numba", "False", "llvmlite", "False"], \
         out.stderr[-800:]
+    assert "build-engine" not in out.stdout           # no tip: the library ran
     data = json.loads(stats.read_text())
     assert (data["callback_backend"], data["engine_backend"]) == ("aot", "aot")
     assert data["stopped_cleanly"] is True

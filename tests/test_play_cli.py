@@ -72,6 +72,9 @@ def test_ctrl_c_stops_cleanly_with_notes_sounding(jack, tmp_path):
     assert play.returncode == 0, err
     assert "Traceback" not in err
     assert elapsed < 1.0, f"took {elapsed:.2f} s to stop"
+    # numba ran the callback (the session's engine-library folder is empty): play says
+    # how to start quicker next time
+    assert "tip: `undertone build-engine`" in out
     data = json.loads(stats.read_text())
     assert STATS_KEYS <= set(data)
     assert data["midi_events"] >= 3
