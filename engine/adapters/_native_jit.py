@@ -170,21 +170,10 @@ class CEntryPoint:
             raise RuntimeError(f"no native code for {fndesc.llvm_func_name}")
         codegen = ctx.codegen()
         module = ctx.create_module(name)
-        ll_ret = ir.VoidType() if void_return else ctx.get_value_type(fndesc.restype)
-        ll_args = [ctx.get_value_type(t) for t in fndesc.argtypes]
-        fn = ir.Function(module, ir.FunctionType(ll_ret, ll_args), name)
-        builder = ir.IRBuilder(fn.append_basic_block("entry"))
-        callee_ty = ctx.call_conv.get_function_type(fndesc.restype, fndesc.argtypes)
-        callee = builder.inttoptr(ir.Constant(_I64, self.callee_address), callee_ty.as_pointer())
-        # numba's own calling convention builds the call (return slot, exception slot,
-        # arguments); the status is ignored: the kernel cannot raise, and if it ever
-        # did, the zero-initialised return value (0: keep running) goes back to C.
-        _status, out = ctx.call_conv.call_function(builder, callee, fndesc.restype,
-                                                   fndesc.argtypes, list(fn.args))
-        if void_return:
-            builder.ret_void()
-        else:
-            builder.ret(out)
+        address = ir.Constant(_I64, self.callee_address)
+        define_c_entry(ctx, module, fndesc, name,
+                       lambda builder, fnty: builder.inttoptr(address, fnty.as_pointer()),
+                       void_return=void_return)
         self.llvm_ir = str(module)
         with global_compiler_lock:       # numba's code libraries require it
             self._library = codegen.create_library(name)
@@ -196,6 +185,28 @@ class CEntryPoint:
     @property
     def kernel_llvm_ir(self) -> str:
         return self.dispatcher.inspect_llvm(self.argtypes)
+
+
+def define_c_entry(ctx, module, fndesc, name: str, callee, *, void_return: bool = False):
+    """Define ``name`` in ``module``: a C function taking ``fndesc``'s argument types that
+    calls the kernel (``callee(builder, fnty)`` gives its function value, numba's calling
+    convention) and returns its result (nothing with ``void_return``)."""
+    ll_ret = ir.VoidType() if void_return else ctx.get_value_type(fndesc.restype)
+    ll_args = [ctx.get_value_type(t) for t in fndesc.argtypes]
+    fn = ir.Function(module, ir.FunctionType(ll_ret, ll_args), name)
+    builder = ir.IRBuilder(fn.append_basic_block("entry"))
+    fnty = ctx.call_conv.get_function_type(fndesc.restype, fndesc.argtypes)
+    # numba's own calling convention builds the call (return slot, exception slot,
+    # arguments); the status is ignored: the kernels cannot raise (error_model="numpy",
+    # no bounds checks), and if one ever did, the zero-initialised return value (0: keep
+    # running) goes back to C.
+    _status, out = ctx.call_conv.call_function(builder, callee(builder, fnty), fndesc.restype,
+                                               fndesc.argtypes, list(fn.args))
+    if void_return:
+        builder.ret_void()
+    else:
+        builder.ret(out)
+    return fn
 
 
 def python_api_calls(llvm_ir: str) -> list[str]:

@@ -616,11 +616,12 @@ def _compile_kernels_here(kernel_py: str, out_obj: str, out_ll: str | None, cpu:
     import importlib.util
 
     import llvmlite.binding as ll
-    from llvmlite import ir
     from numba import types
     from numba.core import cgutils
     from numba.core.compiler_lock import global_compiler_lock
     from numba.core.registry import cpu_target
+
+    from .._native_jit import define_c_entry
 
     t0 = time.perf_counter()
     spec = importlib.util.spec_from_file_location("undertone_core_kernels", kernel_py)
@@ -647,21 +648,11 @@ def _compile_kernels_here(kernel_py: str, out_obj: str, out_ll: str | None, cpu:
         cres = disp.overloads[argtypes]
         fndesc = cres.fndesc
         libraries.append(cres.library)
-        void = fndesc.restype == types.none
-        ll_ret = ir.VoidType() if void else ctx.get_value_type(fndesc.restype)
-        ll_args = [ctx.get_value_type(t) for t in fndesc.argtypes]
-        fn = ir.Function(module, ir.FunctionType(ll_ret, ll_args), cname)
-        builder = ir.IRBuilder(fn.append_basic_block("entry"))
-        callee_ty = ctx.call_conv.get_function_type(fndesc.restype, fndesc.argtypes)
-        callee = cgutils.get_or_insert_function(module, callee_ty, fndesc.llvm_func_name)
-        # numba's calling convention (return slot, exception slot, arguments); the status
-        # is ignored: the kernels cannot raise (error_model="numpy", no bounds checks)
-        _status, out = ctx.call_conv.call_function(builder, callee, fndesc.restype,
-                                                   fndesc.argtypes, list(fn.args))
-        if void:
-            builder.ret_void()
-        else:
-            builder.ret(out)
+        # the kernel by its name: the libraries linked below define it
+        define_c_entry(ctx, module, fndesc, cname,
+                       lambda builder, fnty, f=fndesc.llvm_func_name:
+                       cgutils.get_or_insert_function(module, fnty, f),
+                       void_return=fndesc.restype == types.none)
     t_numba = time.perf_counter() - t0
     with global_compiler_lock:
         lib = codegen.create_library("undertone_core")
