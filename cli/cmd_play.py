@@ -133,18 +133,19 @@ def run(args) -> int:
           f"block p99 {stats.get('block_us_p99', float('nan')):.0f} us")
     if _library_would_help(stats, engine.precision):
         print("tip: `undertone build-engine` (once, about a minute) compiles the engine for "
-              "this CPU; later starts of play and render then skip numba (about a second "
-              "quicker)")
+              "this CPU; later starts of play and render then skip numba's import and "
+              "cache load")
     return 0
 
 
 def _library_would_help(stats: dict, precision: str) -> bool:
     """numba ran the callback where an engine library could have (float64, this host's
-    own target, the library not switched off)."""
+    own target, the library not switched off, and none built: one that is built but
+    was not used is not the user's to fix with a build)."""
     from ..engine.runtime import aot
 
     return (stats.get("callback_backend") == "numba" and precision == "float64"
-            and aot.enabled())
+            and aot.enabled() and not aot.built())
 
 
 @dataclasses.dataclass

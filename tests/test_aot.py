@@ -285,11 +285,23 @@ def test_the_library_rings_and_translator_reset_act_as_numbas(library, monkeypat
     jit = run()
     assert (lib[0], jit[0]) == ("aot", "numba")
     assert lib[1] == jit[1] and sum(lib[1]) == L.POST_RING       # the ring took what fitted
-    assert lib[2] == jit[2] and lib[2].count(L.MR_PUSHED) == L.MIDI_RING
+    assert lib[2] == jit[2] and lib[2] == [L.MR_PUSHED] * L.MIDI_RING + [L.MR_WAIT] * 2
     for a, b in zip(lib[3:7] + lib[8:], jit[3:7] + jit[8:]):
         assert np.array_equal(a, b)
-    # the reset really changed the translator (a note and a bend were sounding)
-    assert not np.array_equal(lib[7][0], lib[8]) or not np.array_equal(lib[7][1], lib[9])
+    # what they hold is what was sent, not only the same in both
+    _, _, _, ctr, post, mt, mb, before, tstate, tfloat = lib
+    rows = np.arange(3 * EB.EV_FIELDS, dtype=np.float64).reshape(3, EB.EV_FIELDS)
+    assert np.array_equal(post, np.concatenate([rows] * (L.POST_RING // 3 + 1))[:L.POST_RING])
+    assert ctr[L.C_POST_HEAD] == L.POST_RING and ctr[L.C_MR_HEAD] == L.MIDI_RING
+    assert np.array_equal(mt[:, L.MR_TIME], 1000 + np.arange(L.MIDI_RING))
+    assert np.all(mt[:, L.MR_SIZE] == 3) and np.all(mb[:, :3] == (0x90, 60, 100))
+    # the reset is midi_kernel's own, and it really changed the sounding translator
+    from undertone.engine.kernels import midi_kernel as MK
+    want_t, want_f = before[0].copy(), before[1].copy()
+    MK.reset_translator(want_t, want_f)
+    want_t[MK.T_DROPPED] = 0
+    assert np.array_equal(tstate, want_t) and np.array_equal(tfloat, want_f)
+    assert not np.array_equal(before[0], tstate) or not np.array_equal(before[1], tfloat)
 
 
 @pytest.fixture

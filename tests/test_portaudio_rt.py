@@ -100,6 +100,25 @@ def test_callback_code_never_takes_the_gil():
     assert N.python_api_calls("  call void @numba_gil_ensure(i8* %x)") == ["numba_gil_ensure"]
 
 
+def test_the_finished_callback_marks_a_lost_device_only_without_a_stop_request():
+    """PaStreamFinishedCallback gets the stream's userData (the table): without our stop
+    request the device went away (C_SHUTDOWN); the table itself is left as it was."""
+    engine = Engine(_poly_instrument())
+    engine.activate(48000.0, 128, channels=2)
+    state = J.CallbackState(engine)
+    PR.bind_portaudio(state, 2, 48000.0)
+    finished = ctypes.CFUNCTYPE(None, ctypes.c_void_p)(PR.entry_points()["finished"].address)
+    table = state.table.copy()
+    finished(state.address)
+    assert state.ctr[J.C_SHUTDOWN] == 1
+    assert np.array_equal(state.table, table)
+    state.ctr[J.C_SHUTDOWN] = 0
+    state.ctr[J.C_STOP_REQ] = 1                 # our own stop: not a loss
+    finished(state.address)
+    assert state.ctr[J.C_SHUTDOWN] == 0
+    assert np.array_equal(state.table, table)
+
+
 def _live_call(entry, state, out, dac_s, flags=0):
     """One callback as PortAudio makes it: interleaved float32 ``out``, a
     PaStreamCallbackTimeInfo with outputBufferDacTime ``dac_s``, status ``flags``."""

@@ -15,7 +15,8 @@ name can be set only before that (``PaJack_SetClientName``).
   index as listed) to one device; :func:`check_output` -- ``Pa_IsFormatSupported``.
 
 [main-thread] for everything. The audio thread never comes here: the stream
-callback (engine/adapters/portaudio_rt.py) is compiled code that PortAudio calls.
+callback (engine/adapters/rt_kernels.py, handed over by portaudio_rt.py) is compiled
+code that PortAudio calls.
 """
 
 from __future__ import annotations

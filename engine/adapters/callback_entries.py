@@ -30,12 +30,13 @@ from .callback_layout import ENTRY_NAMES
 _I64, _VP = ctypes.c_int64, ctypes.c_void_p
 # The main-thread sides' C types (rt_kernels: _post_c, _mring_push_c, _translator_reset_c).
 _POST = ctypes.CFUNCTYPE(_I64, _VP, _VP, _I64, _VP, _I64)
-_MRING_PUSH = ctypes.CFUNCTYPE(_I64, _VP, _VP, _VP, _I64, _VP, _I64)
+_MRING_PUSH = ctypes.CFUNCTYPE(_I64, _VP, _VP, _VP, _I64, _I64, _VP, _I64)
 _TRANSLATOR_RESET = ctypes.CFUNCTYPE(None, _VP, _I64, _VP, _I64)
 
 
 class LibraryEntry:
-    """One exported function of the engine library: its name and address."""
+    """One exported function of the engine library: its name and address (valid for the
+    whole process: ctypes never unloads a library it loaded)."""
 
     def __init__(self, name: str, address: int):
         self.name = name
@@ -80,8 +81,10 @@ class Entries:
         """[MIDI-thread] One message into the MIDI ring: callback_layout.MR_PUSHED, or with
         the ring full MR_DROPPED (a note-less message, counted) or MR_WAIT (a note message:
         try again)."""
+        if mt.shape[0] != mb.shape[0] or size > msg.shape[0]:
+            raise ValueError("MIDI ring arrays of different lengths, or a short message buffer")
         return int(self._mring_push(ctr.ctypes.data, mt.ctypes.data, mb.ctypes.data,
-                                    t_ns, msg.ctypes.data, size))
+                                    mt.shape[0], t_ns, msg.ctypes.data, size))
 
     def reset_translator(self, tstate: np.ndarray, tfloat: np.ndarray) -> None:
         """The MIDI translator's reset (no notes, bends, RPNs), its drop count cleared."""

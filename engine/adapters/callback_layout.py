@@ -165,6 +165,6 @@ ENTRY_NAMES = {
     "pa_process_f32": "ute_pa_process_f32",
     "pa_finished": "ute_pa_finished",            # void(void *table)
     "post": "ute_post",                          # int64(ctr, post, post_rows, rows, n)
-    "mring_push": "ute_mring_push",              # int64(ctr, mt, mb, t_ns, msg, size)
+    "mring_push": "ute_mring_push",              # int64(ctr, mt, mb, rows, t_ns, msg, size)
     "translator_reset": "ute_translator_reset",  # void(tstate, n, tfloat, n)
 }

@@ -166,7 +166,8 @@ class CallbackState:
 
         ``midi``: (frame, bytes) pairs, translated like the port's events. Rows
         posted with ``post_rows`` stay queued for the first period JACK runs.
-        ``entry`` is the process CEntryPoint (its address is called through ctypes,
+        ``entry`` is the process entry (``entry_points()["process"]``: numba's
+        CEntryPoint or the library's export; its address is called through ctypes,
         exactly as JACK calls it). ``nframes`` may be up to OFFLINE_BLOCKS *
         max_block (a period longer than max_block runs in chunks, as with JACK).
         """

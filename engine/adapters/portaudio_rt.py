@@ -17,7 +17,7 @@ imports no numba) behind a C entry point (``_native_jit.CEntryPoint``, no numba
 cfunc wrapper: its error path takes the GIL; or the engine library's export),
 and its state is jack_rt's :class:`~engine.adapters.jack_rt.CallbackState`: one
 int64 table of array addresses, passed as PortAudio's ``userData``. The period
-itself is jack_rt's: ``_begin_period`` (stop request, posted rows) and
+itself is the JACK callback's: ``rt_kernels._begin_period`` (stop request, posted rows) and
 ``_render_period`` (the engine in chunks of max_block, the fade at stop), here
 writing PortAudio's interleaved float32 buffer instead of JACK ports. The
 compiled callback contains no call into the Python C API;

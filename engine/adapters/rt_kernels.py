@@ -41,10 +41,10 @@ from .callback_layout import ENTRY_NAMES
 # shutdown void(void*).
 PROCESS_ARGS = (types.uint32, types.voidptr)
 ARG_ONLY = (types.voidptr,)
-# The callbacks are reached only through their C entries (_native.CEntryPoint), so
-# numba generates neither its CPython wrapper nor its cfunc wrapper for them (the
-# latter takes the GIL on its error path): their compiled code has no call into
-# the Python C API at all.
+# The callbacks are reached only through their C entries (_native_jit.CEntryPoint, or
+# the engine library's exports), so numba generates neither its CPython wrapper nor
+# its cfunc wrapper for them (the latter takes the GIL on its error path): their
+# compiled code has no call into the Python C API at all.
 CALLBACK = dict(KERNEL, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 
 
@@ -165,7 +165,7 @@ def _keeps_notes(msg, size):
         return True
     if kind == MK.STATUS_CONTROL_CHANGE and size >= 2:
         cc = np.int64(msg[1])
-        return cc == 64 or cc == 66 or cc >= 120
+        return cc == MK.CC_SUSTAIN or cc == MK.CC_SOSTENUTO or cc >= MK.CC_ALL_SOUND_OFF
     return False
 
 
@@ -613,9 +613,9 @@ def _pa_period(outp, frames, time_info, flags, arg, marker):
 
 @njit(**CALLBACK)
 def _pa_finished(arg):
-    """[any-thread] PortAudio's stream-finished callback: without our stop request,
-    the device went away."""
-    ctr = carray(arg, (N_COUNTERS,), np.int64)
+    """[any-thread] PortAudio's stream-finished callback (``arg``: the stream's userData,
+    the table): without our stop request, the device went away."""
+    ctr = _i64_1(carray(arg, (TABLE_SIZE,), np.int64), S_CTR)
     if ctr[C_STOP_REQ] == 0:
         ctr[C_SHUTDOWN] = 1
 
@@ -632,13 +632,13 @@ def _post_c(ctrp, postp, post_rows, rowsp, n):
 
 
 @njit(**CALLBACK)
-def _mring_push_c(ctrp, mtp, mbp, t_ns, msgp, size):
-    """[MIDI-thread] ``_mring_push`` on raw arrays (MIDI_RING rows). A full ring drops a
-    note-less message (counted in C_MR_FULL) and never a note message (the caller waits
-    and tries again): MR_PUSHED, MR_DROPPED or MR_WAIT."""
+def _mring_push_c(ctrp, mtp, mbp, rows, t_ns, msgp, size):
+    """[MIDI-thread] ``_mring_push`` on raw arrays (a ring of ``rows`` messages). A full
+    ring drops a note-less message (counted in C_MR_FULL) and never a note message (the
+    caller waits and tries again): MR_PUSHED, MR_DROPPED or MR_WAIT."""
     ctr = carray(ctrp, (N_COUNTERS,), np.int64)
-    mt = carray(mtp, (MIDI_RING, MR_FIELDS), np.int64)
-    mb = carray(mbp, (MIDI_RING, MIDI_RING_BYTES), np.uint8)
+    mt = carray(mtp, (max(rows, 1), MR_FIELDS), np.int64)
+    mb = carray(mbp, (max(rows, 1), MIDI_RING_BYTES), np.uint8)
     n = max(size, 0)
     msg = carray(msgp, (n,), np.uint8)
     if _mring_push(ctr, mt, mb, t_ns, msg, n):
@@ -674,7 +674,7 @@ ENTRIES = {
     "pa_process_f32": (_pa_process32, PA_PROCESS_ARGS, False),
     "pa_finished": (_pa_finished, PA_FINISHED_ARGS, True),
     "post": (_post_c, (_VP, _VP, _I64, _VP, _I64), False),
-    "mring_push": (_mring_push_c, (_VP, _VP, _VP, _I64, _VP, _I64), False),
+    "mring_push": (_mring_push_c, (_VP, _VP, _VP, _I64, _I64, _VP, _I64), False),
     "translator_reset": (_translator_reset_c, (_VP, _I64, _VP, _I64), True),
 }
 assert set(ENTRIES) == set(ENTRY_NAMES)

@@ -20,6 +20,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 
 SERVER_TIMEOUT_S = 10
@@ -64,11 +65,15 @@ def _one_start(env: dict, stats_path: str) -> tuple[float, dict]:
     t0 = time.perf_counter()
     play = subprocess.Popen([sys.executable, "-c", PLAY_SCRIPT, stats_path], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # a play that hangs before its "playing" line is killed, so readline returns
+    guard = threading.Timer(PLAY_TIMEOUT_S, play.kill)
+    guard.start()
     try:
         first = play.stdout.readline()
         elapsed = time.perf_counter() - t0
         _, err = play.communicate(timeout=PLAY_TIMEOUT_S)
     finally:
+        guard.cancel()
         if play.poll() is None:
             play.kill()
             play.wait()

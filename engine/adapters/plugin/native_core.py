@@ -33,15 +33,16 @@ How it is built
 2. *Compile* (a subprocess with an empty numba cache, so that numba's code
    libraries hold their LLVM IR). A generated module (``core_kernels.py``) has
    four ``@njit`` entries taking a table of array addresses and shapes, as
-   ``jack_rt``'s callback does: ``core_process`` (``engine_block.engine_process``),
+   the real-time callbacks (``rt_kernels``) do: ``core_process`` (``engine_block.engine_process``),
    ``core_midi`` (``midi_kernel.translate_bytes``), ``core_reset`` (what
    ``Engine.reset`` does, and the translator's reset) and ``core_init`` (what
    ``Engine._init_voices`` does: the voices' controls from the global parameters,
    ``update_modes``, ``load_coefficients``, ``update_groups``). Each gets a C-ABI
-   function in front (numba's own calling convention, as ``_native.CEntryPoint``
-   builds it, but calling the kernel by symbol); one numba library links the four
-   and everything they call, its final module is taken, every function but the
-   four entries made internal, dead code removed (numba's CPython wrappers, and
+   function in front (``_native_jit.define_c_entry``, as ``CEntryPoint`` builds
+   it, but calling the kernel by symbol). A module may declare more entries to
+   export under their own names (``EXPORTED``: the engine library's callbacks,
+   ``engine_lib``). One numba library links them all and everything they call, its
+   final module is taken, every function but the entries made internal, dead code removed (numba's CPython wrappers, and
    with them every Python C API reference) and emitted as a PIC object for the
    chosen CPU.
 3. *Link* ``core.c`` (the ABI: instances, event queue, chunks, stereo split, output
