@@ -199,6 +199,11 @@ def test_jack_skips_the_extra_compile_only_when_nothing_would_compile(library, m
     from undertone.engine.adapters import jack_rt
 
     assert jack_rt.entry_points("float64")["process"].name == "ute_jack_process"
+    # the library serves engines of its own lane width only
+    from undertone.engine.adapters import callback_entries as CE
+    width = aot.find(np.float64).width
+    assert CE.entries("float64", width).backend == "aot"
+    assert CE.entries("float64", width * 2).backend == "numba"
     eng = Engine(presets.load_instrument("violin"))
     assert jack_rt._starts_warm(eng) is True
     assert jack_rt._starts_warm(Engine(presets.load_instrument("violin"), "float32")) is False

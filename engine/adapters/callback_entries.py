@@ -118,10 +118,13 @@ def _numba_entry(key: str):
 _CACHE: dict = {}        # by (precision, library): a library built later is used later
 
 
-def entries(precision: str = "float64") -> Entries:
+def entries(precision: str = "float64", lane_width: int | None = None) -> Entries:
     """The entries for engines of ``precision``: the engine library's when one is built
-    for this host and holds them (float64 lanes), else numba's."""
+    for this host and holds them (float64 lanes; and chunks of ``lane_width`` strings,
+    the engine's, when given), else numba's."""
     lib = aot.find(np.float64) if precision == "float64" else None
+    if lib is not None and lane_width is not None and lib.width != lane_width:
+        lib = None
     key = (precision, None if lib is None else str(lib.path))
     if key not in _CACHE:
         found = _library_entries(lib) if lib is not None else None

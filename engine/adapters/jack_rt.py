@@ -91,7 +91,7 @@ class CallbackState:
             raise ParameterError("the engine is not active; activate() it first")
         inst = engine.instrument
         self.engine = engine
-        self.calls = callback_entries.entries(engine.precision)
+        self.calls = callback_entries.entries(engine.precision, engine.lane_width)
         self.tstate, self.tfloat, self.maps = midi_rt.build_translator(
             mappings if mappings is not None else (inst.midi_map or DEFAULT_MAPPINGS),
             pitch_bend_range_semitones=inst.pitch_bend_range_semitones, mpe=inst.mpe,
@@ -213,15 +213,16 @@ class CallbackState:
         self.misses[:] = 0
 
 
-def entry_points(precision: str = "float64") -> dict:
+def entry_points(precision: str = "float64", lane_width: int | None = None) -> dict:
     """[main-thread] The C entries of the JACK callbacks for an engine of ``precision``
-    (from the engine library, else numba's; see callback_entries).
+    and ``lane_width`` strings per chunk (from the engine library, which serves its own
+    width only, else numba's; see callback_entries).
 
     Keys: "process" int(uint32_t, void*) (its lanes' float type), "xrun" int(void*),
     "shutdown" void(void*), "silent" void(const char*) (libjack's error and info
     function while running).
     """
-    calls = callback_entries.entries(precision)
+    calls = callback_entries.entries(precision, lane_width)
     return {"process": calls.get("jack_process"), "xrun": calls.get("jack_xrun"),
             "shutdown": calls.get("jack_shutdown"), "silent": calls.get("jack_silent")}
 
@@ -342,7 +343,7 @@ class JackStream(CallbackStream):
             raise DeviceError("this JACK stream is closed; open a new JackStream")
         if self._started:
             return
-        entries = entry_points(self.engine.precision)
+        entries = entry_points(self.engine.precision, self.engine.lane_width)
         self._entries = entries
         # Lock every page of the process in memory: a page fault in the callback
         # (a page swapped out or being compacted) stalls it for milliseconds.

@@ -75,11 +75,12 @@ PA_CALLBACK = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, c
                                ctypes.c_void_p, ctypes.c_ulong, ctypes.c_void_p)
 
 
-def entry_points(precision: str = "float64") -> dict:
-    """[main-thread] The C entries for an engine of ``precision`` (the engine library's,
-    else numba's; see callback_entries): "process" (a PaStreamCallback) and "finished"
+def entry_points(precision: str = "float64", lane_width: int | None = None) -> dict:
+    """[main-thread] The C entries for an engine of ``precision`` and ``lane_width``
+    (the engine library's, which serves its own width only, else numba's; see
+    callback_entries): "process" (a PaStreamCallback) and "finished"
     (a PaStreamFinishedCallback)."""
-    calls = callback_entries.entries(precision)
+    calls = callback_entries.entries(precision, lane_width)
     return {"process": calls.get("pa_process"), "finished": calls.get("pa_finished")}
 
 
@@ -148,7 +149,7 @@ class PortAudioStream(CallbackStream):
             raise DeviceError("this PortAudio stream is closed; open a new PortAudioStream")
         if self._started:
             return
-        entries = entry_points(self.engine.precision)
+        entries = entry_points(self.engine.precision, self.engine.lane_width)
         self._entries = entries
         N.lock_memory()
         warm = min(self.block_size, self.state.oout.shape[0])
@@ -280,7 +281,7 @@ def run_offline(state: J.CallbackState, nframes: int, midi=()) -> np.ndarray:
     state.ctr[J.C_OFFLINE_MIDI] = len(midi)
     state.ctr[J.C_OFFLINE] = 1
     try:
-        fn = PA_CALLBACK(entry_points(state.engine.precision)["process"].address)
+        fn = PA_CALLBACK(state.calls.get("pa_process").address)
         fn(None, None, nframes, None, 0, state.address)
     finally:
         state.ctr[J.C_OFFLINE] = 0
