@@ -178,13 +178,18 @@ def test_callback_code_never_takes_the_gil():
         for name, entry in J.entry_points(precision).items():
             assert "numba_gil_ensure" not in entry.llvm_ir, name
             assert N.python_api_calls(entry.llvm_ir) == [], name
-    # every other entry, the rings' and the translator's main-thread sides included
+    # every entry, the rings' and the translator's main-thread sides included: no
+    # Python C API, and the result type its C signature declares (callback_layout)
+    from numba import types
+
+    results = {"void": types.none, "i32": types.int32, "i64": types.int64}
     for key, (kernel, argtypes, _void) in RK.ENTRIES.items():
-        if kernel in (RK._process, RK._process32):
-            continue
         f = njit(**dict(RK.CALLBACK, cache=False))(kernel.py_func)
         f.compile(argtypes)
-        assert N.python_api_calls(f.inspect_llvm(argtypes)) == [], key
+        if kernel not in (RK._process, RK._process32):
+            assert N.python_api_calls(f.inspect_llvm(argtypes)) == [], key
+        declared = RK.ENTRY_SIGNATURES[key][0]
+        assert f.overloads[argtypes].signature.return_type == results[declared], key
 
 
 def _midi_schedule_offline():

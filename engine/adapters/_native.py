@@ -46,8 +46,6 @@ MIDI_EVENT_TIME = 0
 MIDI_EVENT_SIZE = 1
 MIDI_EVENT_BUFFER = 2
 
-# The process callback's C type (jack/types.h), to call a C entry from Python offline.
-PROCESS_CALLBACK = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_uint32, ctypes.c_void_p)
 
 
 class LibJack:

@@ -25,13 +25,22 @@ import ctypes
 import numpy as np
 
 from ..runtime import aot
-from .callback_layout import ENTRY_NAMES
+from .callback_layout import ENTRY_NAMES, ENTRY_SIGNATURES, LIBRARY_PRECISION, library_entry
 
-_I64, _VP = ctypes.c_int64, ctypes.c_void_p
-# The main-thread sides' C types (rt_kernels: _post_c, _mring_push_c, _translator_reset_c).
-_POST = ctypes.CFUNCTYPE(_I64, _VP, _VP, _I64, _VP, _I64)
-_MRING_PUSH = ctypes.CFUNCTYPE(_I64, _VP, _VP, _VP, _I64, _I64, _VP, _I64)
-_TRANSLATOR_RESET = ctypes.CFUNCTYPE(None, _VP, _I64, _VP, _I64)
+_CTYPES = {"void": None, "i32": ctypes.c_int32, "u32": ctypes.c_uint32, "i64": ctypes.c_int64,
+           "ulong": ctypes.c_ulong, "ptr": ctypes.c_void_p}
+
+
+def c_type(key: str):
+    """The ctypes function type of entry ``key`` (callback_layout.ENTRY_SIGNATURES), to
+    call its address from Python."""
+    result, args = ENTRY_SIGNATURES[key]
+    return ctypes.CFUNCTYPE(_CTYPES[result], *(_CTYPES[code] for code in args))
+
+
+_POST = c_type("post")
+_MRING_PUSH = c_type("mring_push")
+_TRANSLATOR_RESET = c_type("translator_reset")
 
 
 class LibraryEntry:
@@ -98,7 +107,7 @@ def _library_entries(lib) -> dict | None:
         address = lib.address_of(name)
         if address:
             found[key] = LibraryEntry(name, address)
-    needed = [k for k in ENTRY_NAMES if not k.endswith("_f32")]
+    needed = [k for k in ENTRY_NAMES if library_entry(k)]
     return found if all(k in found for k in needed) else None
 
 
@@ -122,7 +131,7 @@ def entries(precision: str = "float64", lane_width: int | None = None) -> Entrie
     """The entries for engines of ``precision``: the engine library's when one is built
     for this host and holds them (float64 lanes; and chunks of ``lane_width`` strings,
     the engine's, when given), else numba's."""
-    lib = aot.find(np.float64) if precision == "float64" else None
+    lib = aot.find(np.dtype(LIBRARY_PRECISION)) if precision == LIBRARY_PRECISION else None
     if lib is not None and lane_width is not None and lib.width != lane_width:
         lib = None
     key = (precision, None if lib is None else str(lib.path))

@@ -156,15 +156,45 @@ OM_SIZE = 1
 
 # --- the C entries (rt_kernels.ENTRIES), by key: their exported names in the engine library --
 ENTRY_NAMES = {
-    "jack_process": "ute_jack_process",          # int(uint32_t nframes, void *table)
-    "jack_process_f32": "ute_jack_process_f32",  # the same, float32 lanes (numba only)
-    "jack_xrun": "ute_jack_xrun",                # int(void *counters)
-    "jack_shutdown": "ute_jack_shutdown",        # void(void *counters)
-    "jack_silent": "ute_jack_silent",            # void(const char *message)
-    "pa_process": "ute_pa_process",              # PaStreamCallback, userData = table
+    "jack_process": "ute_jack_process",
+    "jack_process_f32": "ute_jack_process_f32",  # float32 lanes (numba only)
+    "jack_xrun": "ute_jack_xrun",
+    "jack_shutdown": "ute_jack_shutdown",
+    "jack_silent": "ute_jack_silent",
+    "pa_process": "ute_pa_process",
     "pa_process_f32": "ute_pa_process_f32",
-    "pa_finished": "ute_pa_finished",            # void(void *table)
-    "post": "ute_post",                          # int64(ctr, post, post_rows, rows, n)
-    "mring_push": "ute_mring_push",              # int64(ctr, mt, mb, rows, t_ns, msg, size)
-    "translator_reset": "ute_translator_reset",  # void(tstate, n, tfloat, n)
+    "pa_finished": "ute_pa_finished",
+    "post": "ute_post",
+    "mring_push": "ute_mring_push",
+    "translator_reset": "ute_translator_reset",
 }
+# ... and their C signatures, (result, arguments), in the type codes below: the one
+# definition the compiled side (numba types) and the calling side (ctypes) both read.
+# JACK: process int(uint32_t nframes, void *table), xrun int(void *counters), shutdown
+# void(void *counters), silent void(const char *message) (jack/types.h). PortAudio:
+# PaStreamCallback int(const void *in, void *out, unsigned long frames, const
+# PaStreamCallbackTimeInfo*, PaStreamCallbackFlags, void *table), finished void(void
+# *table) (portaudio.h). The rings' sides: post int64(ctr, post, post_rows, rows, n),
+# mring_push int64(ctr, mt, mb, rows, t_ns, msg, size), translator_reset void(tstate,
+# n, tfloat, n).
+_JACK_PROCESS = ("i32", ("u32", "ptr"))
+_PA_PROCESS = ("i32", ("ptr", "ptr", "ulong", "ptr", "ulong", "ptr"))
+ENTRY_SIGNATURES = {
+    "jack_process": _JACK_PROCESS,
+    "jack_process_f32": _JACK_PROCESS,
+    "jack_xrun": ("i32", ("ptr",)),
+    "jack_shutdown": ("void", ("ptr",)),
+    "jack_silent": ("void", ("ptr",)),
+    "pa_process": _PA_PROCESS,
+    "pa_process_f32": _PA_PROCESS,
+    "pa_finished": ("void", ("ptr",)),
+    "post": ("i64", ("ptr", "ptr", "i64", "ptr", "i64")),
+    "mring_push": ("i64", ("ptr", "ptr", "ptr", "i64", "i64", "ptr", "i64")),
+    "translator_reset": ("void", ("ptr", "i64", "ptr", "i64")),
+}
+LIBRARY_PRECISION = "float64"    # the engine library holds the float64 entries only
+
+
+def library_entry(key: str) -> bool:
+    """Whether the engine library holds entry ``key`` (not the float32 twins)."""
+    return not key.endswith("_f32")

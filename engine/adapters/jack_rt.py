@@ -67,6 +67,7 @@ from . import callback_entries
 from .callback_stream import CallbackStream
 
 log = logging.getLogger(__name__)
+_PROCESS_CALLBACK = callback_entries.c_type("jack_process")
 
 NO_SERVER_MESSAGE = N.NO_SERVER_MESSAGE
 
@@ -184,7 +185,7 @@ class CallbackState:
         self.ctr[C_OFFLINE_MIDI] = len(midi)
         self.ctr[C_OFFLINE] = 1
         try:
-            fn = N.PROCESS_CALLBACK(entry.address)
+            fn = _PROCESS_CALLBACK(entry.address)
             fn(nframes, self.address)
         finally:
             self.ctr[C_OFFLINE] = 0

@@ -71,8 +71,7 @@ STALL_S = 1.0            # no callback for this long while started: the device i
 CLOSE_TIMEOUT_S = 0.5    # Pa_AbortStream + Pa_CloseStream, at most (see _close_stream)
 CHANNELS = 2
 
-PA_CALLBACK = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_ulong,
-                               ctypes.c_void_p, ctypes.c_ulong, ctypes.c_void_p)
+PA_CALLBACK = callback_entries.c_type("pa_process")
 
 
 def entry_points(precision: str = "float64", lane_width: int | None = None) -> dict:

@@ -35,12 +35,22 @@ from . import _native as N
 from . import _native_jit as NJ
 from . import _portaudio as P
 from .callback_layout import *  # noqa: F401,F403
-from .callback_layout import ENTRY_NAMES
+from .callback_layout import ENTRY_NAMES, ENTRY_SIGNATURES, library_entry
 
-# The C signatures JACK calls (jack/types.h): process int(uint32_t, void*), xrun int(void*),
-# shutdown void(void*).
-PROCESS_ARGS = (types.uint32, types.voidptr)
-ARG_ONLY = (types.voidptr,)
+_ULONG = types.uint64 if ctypes.sizeof(ctypes.c_ulong) == 8 else types.uint32
+_NUMBA_TYPES = {"i32": types.int32, "u32": types.uint32, "i64": types.int64, "ulong": _ULONG,
+                "ptr": types.voidptr}
+
+
+def argument_types(key: str) -> tuple:
+    """numba's argument types of entry ``key`` (callback_layout.ENTRY_SIGNATURES)."""
+    return tuple(_NUMBA_TYPES[code] for code in ENTRY_SIGNATURES[key][1])
+
+
+# The C signatures JACK calls: process int(uint32_t, void*); xrun, shutdown and silent
+# take one pointer.
+PROCESS_ARGS = argument_types("jack_process")
+ARG_ONLY = argument_types("jack_xrun")
 # The callbacks are reached only through their C entries (_native_jit.CEntryPoint, or
 # the engine library's exports), so numba generates neither its CPython wrapper nor
 # its cfunc wrapper for them (the latter takes the GIL on its error path): their
@@ -529,14 +539,12 @@ def _post(ctr, post, rows, n):
     return k
 
 
-_ULONG = types.uint64 if ctypes.sizeof(ctypes.c_ulong) == 8 else types.uint32
 # int PaStreamCallback(const void *input, void *output, unsigned long frameCount,
 #                      const PaStreamCallbackTimeInfo *timeInfo,
 #                      PaStreamCallbackFlags statusFlags, void *userData)   (portaudio.h)
-PA_PROCESS_ARGS = (types.voidptr, types.voidptr, _ULONG, types.voidptr, _ULONG,
-                   types.voidptr)
+PA_PROCESS_ARGS = argument_types("pa_process")
 # void PaStreamFinishedCallback(void *userData)
-PA_FINISHED_ARGS = (types.voidptr,)
+PA_FINISHED_ARGS = argument_types("pa_finished")
 TI_OUTPUT_DAC = 2        # PaStreamCallbackTimeInfo: inputBufferAdcTime, currentTime, outputBufferDacTime
 MISS_THRESHOLD = 0.75     # a call this many periods late counts as a missed period
 NS_PER_US = 1000
@@ -660,23 +668,25 @@ def _translator_reset_c(tstatep, n_tstate, tfloatp, n_tfloat):
         tstate[MK.T_DROPPED] = 0
 
 
-_I64, _VP = types.int64, types.voidptr
-# Every C entry, by its key in callback_layout.ENTRY_NAMES: (kernel, argument types,
-# returns void). The numba back end compiles one on first use; the engine library
-# compiles the float64 ones ahead of time.
-ENTRIES = {
-    "jack_process": (_process, PROCESS_ARGS, False),
-    "jack_process_f32": (_process32, PROCESS_ARGS, False),
-    "jack_xrun": (_xrun, ARG_ONLY, False),
-    "jack_shutdown": (_shutdown, ARG_ONLY, True),
-    "jack_silent": (_silent, ARG_ONLY, True),
-    "pa_process": (_pa_process, PA_PROCESS_ARGS, False),
-    "pa_process_f32": (_pa_process32, PA_PROCESS_ARGS, False),
-    "pa_finished": (_pa_finished, PA_FINISHED_ARGS, True),
-    "post": (_post_c, (_VP, _VP, _I64, _VP, _I64), False),
-    "mring_push": (_mring_push_c, (_VP, _VP, _VP, _I64, _I64, _VP, _I64), False),
-    "translator_reset": (_translator_reset_c, (_VP, _I64, _VP, _I64), True),
+# Every C entry's kernel, by its key in callback_layout.ENTRY_NAMES (whose
+# ENTRY_SIGNATURES give the types). The numba back end compiles one on first use; the
+# engine library compiles the float64 ones ahead of time.
+KERNELS = {
+    "jack_process": _process,
+    "jack_process_f32": _process32,
+    "jack_xrun": _xrun,
+    "jack_shutdown": _shutdown,
+    "jack_silent": _silent,
+    "pa_process": _pa_process,
+    "pa_process_f32": _pa_process32,
+    "pa_finished": _pa_finished,
+    "post": _post_c,
+    "mring_push": _mring_push_c,
+    "translator_reset": _translator_reset_c,
 }
-assert set(ENTRIES) == set(ENTRY_NAMES)
-# What the engine library holds (it is float64 only).
-LIBRARY_ENTRIES = tuple(k for k in ENTRIES if not k.endswith("_f32"))
+assert set(KERNELS) == set(ENTRY_NAMES) == set(ENTRY_SIGNATURES)
+# key: (kernel, numba argument types, returns void)
+ENTRIES = {k: (fn, argument_types(k), ENTRY_SIGNATURES[k][0] == "void")
+           for k, fn in KERNELS.items()}
+# What the engine library holds.
+LIBRARY_ENTRIES = tuple(k for k in ENTRIES if library_entry(k))
