@@ -70,6 +70,7 @@ TOOLS = os.path.join(ROOT, "tests", "rt_tools")
 sys.path.insert(0, ROOT)
 sys.path.insert(0, os.path.join(ROOT, "tests"))
 from rt_tools.jackd import stop_process  # noqa: E402  (the real-time tests' own helper)
+from undertone.engine.studies import private_jack  # noqa: E402
 
 SAMPLE_RATE_HZ = 48000
 PERIODS_FRAMES = (64, 128, 256)
@@ -138,10 +139,7 @@ def _trusted(clock, own, period_frames):
 
 # --- processes ------------------------------------------------------------------------------
 def _env(server: str) -> dict:
-    env = dict(os.environ)
-    env["JACK_DEFAULT_SERVER"] = server
-    env["JACK_NO_START_SERVER"] = "1"        # no client may start a server behind our back
-    return env
+    return private_jack.server_env(server)     # no client may start a server behind our back
 
 
 def _stop(proc) -> None:
@@ -150,26 +148,8 @@ def _stop(proc) -> None:
 
 
 def _start_server(period_frames: int, sync: bool, env: dict, log_path: str):
-    jackd = shutil.which("jackd")
-    if jackd is None:
-        raise RuntimeError("benchmarks/latency.py needs jackd (Debian: apt-get install jackd2)")
-    argv = [jackd, "-n", env["JACK_DEFAULT_SERVER"], "-R", *(["-S"] if sync else []),
-            "-d", "dummy", "-r", str(SAMPLE_RATE_HZ), "-p", str(period_frames)]
-    with open(log_path, "ab") as log:
-        proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=env,
-                                start_new_session=True)
-    try:
-        r = subprocess.run(["jack_wait", "-w", "-t", str(int(SERVER_TIMEOUT_S))], env=env,
-                           capture_output=True, text=True, timeout=SERVER_TIMEOUT_S + 5)
-        # the process must be ours and alive (not an old server of that name answering)
-        if r.returncode != 0 or proc.poll() is not None:
-            with open(log_path, errors="replace") as f:
-                tail = f.read()[-300:].strip().replace("\n", " | ")
-            raise RuntimeError(f"{' '.join(argv[1:])} did not start: {tail or r.stdout}")
-    except BaseException:
-        _stop(proc)
-        raise
-    return proc
+    return private_jack.start(env, log_path, sample_rate_hz=SAMPLE_RATE_HZ,
+                              period_frames=period_frames, sync=sync)
 
 
 def _start_tool(args, env):

@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
-import signal
 import statistics
 import subprocess
 import sys
@@ -23,7 +21,8 @@ import tempfile
 import threading
 import time
 
-SERVER_TIMEOUT_S = 10
+from . import private_jack
+
 PLAY_TIMEOUT_S = 120
 PLAY_SCRIPT = """
 import sys
@@ -31,34 +30,6 @@ from undertone.cli.main import main
 sys.exit(main(["play", "--driver", "jack", "--client-name", "ut_play_start",
                "--duration", "0.3", "--stats", sys.argv[1]]))
 """
-
-
-def _start_server(name: str, log_path: str, env: dict) -> subprocess.Popen:
-    jackd, wait = shutil.which("jackd"), shutil.which("jack_wait")
-    if jackd is None or wait is None:
-        raise RuntimeError("needs jackd and jack_wait (Debian: apt-get install jackd2)")
-    argv = [jackd, "-n", name, "-R", "-d", "dummy", "-r", "48000", "-p", "128"]
-    with open(log_path, "ab") as log:
-        proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=env,
-                                start_new_session=True)
-    r = subprocess.run([wait, "-w", "-t", str(SERVER_TIMEOUT_S)], env=env, capture_output=True,
-                       text=True, timeout=SERVER_TIMEOUT_S + 5)
-    if r.returncode != 0 or proc.poll() is not None:
-        _stop(proc)
-        with open(log_path, errors="replace") as f:
-            tail = f.read()[-200:].strip().replace("\n", " | ")
-        raise RuntimeError(f"jackd -n {name} did not start: {tail or r.stdout.strip()}")
-    return proc
-
-
-def _stop(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
 
 
 def _one_start(env: dict, stats_path: str) -> tuple[float, dict]:
@@ -98,15 +69,13 @@ def play_start_s(*, repeats: int = 5, aot: bool = True) -> dict:
         t0 = time.perf_counter()
         engine_lib.build()
         report["build_s"] = time.perf_counter() - t0
-    env = dict(os.environ)
+    env = private_jack.server_env(f"undertone-play-start-{os.getpid()}")
     env.pop("UNDERTONE_AOT", None)
     if not aot:
         env["UNDERTONE_AOT"] = "0"
-    env["JACK_DEFAULT_SERVER"] = f"undertone-play-start-{os.getpid()}"
-    env["JACK_NO_START_SERVER"] = "1"
     times, backends = [], set()
     with tempfile.TemporaryDirectory(prefix="undertone-play-start-") as tmp:
-        server = _start_server(env["JACK_DEFAULT_SERVER"], os.path.join(tmp, "jackd.log"), env)
+        server = private_jack.start(env, os.path.join(tmp, "jackd.log"))
         try:
             for k in range(repeats + 1):
                 elapsed, stats = _one_start(env, os.path.join(tmp, f"stats-{k}.json"))
@@ -114,7 +83,7 @@ def play_start_s(*, repeats: int = 5, aot: bool = True) -> dict:
                     times.append(elapsed)
                 backends.add(f"{stats['callback_backend']}/{stats['engine_backend']}")
         finally:
-            _stop(server)
+            private_jack.stop(server)
     report.update(seconds=statistics.median(times), min=min(times), max=max(times),
                   repeats=repeats, aot=aot, backend=",".join(sorted(backends)))
     return report
