@@ -86,9 +86,14 @@ def test_a_performance_counter_reads_in_ns_as_python_converts_it():
     tab[J.T_CLOCK_KIND] = N.QPC
     tab[J.T_FN_CLOCK] = ctypes.cast(ctypes.CDLL(None).time, ctypes.c_void_p).value
     tab[J.T_CLOCK_ID] = 1
-    before = int(time.time())
+    # libc's time() reads the coarse real-time clock (Linux's vDSO), which trails
+    # time.time() by up to a tick: at a second's turn it still says the last one
+    coarse = getattr(time, "CLOCK_REALTIME_COARSE", None)
+    seconds = ((lambda: int(time.clock_gettime(coarse))) if coarse is not None
+               else (lambda: int(time.time())))
+    before = seconds()
     got = _compiled_clock_ns(tab)
-    assert before * 10**9 <= got <= (int(time.time()) + 1) * 10**9 and got % 10**9 == 0
+    assert before * 10**9 <= got <= (seconds() + 1) * 10**9 and got % 10**9 == 0
     rng = np.random.default_rng(7)
     for freq in (3_579_545, 10_000_000, 2_400_000_000, 9_000_000_000):
         top = min(2**62, freq * 3 * 10**9)       # 95 years of uptime (ns then fit in int64)

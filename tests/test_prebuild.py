@@ -133,7 +133,8 @@ def test_a_cold_start_loads_the_parts_the_helpers_compiled(tmp_path, serial):
         pytest.skip("one core: the engine runs no compile helpers (by design)")
     cold = _probe(tmp_path)
     assert cold["status"] == [0, 0]
-    # engine_process's direct parts came from the cache; the engine compiled no part.
+    # engine_process's parts came from the cache (the engine compiled engine_process
+    # itself meanwhile); the engine compiled no part.
     assert cold["loaded"]["process_chunk"] >= 1 and cold["loaded"]["apply_event"] >= 1
     assert not any(cold["compiled"].values()), cold["compiled"]
     assert cold["violin_rms"] > 1e-3 and cold["poly-pad_rms"] > 1e-3
@@ -151,7 +152,7 @@ def test_a_failed_helper_costs_only_time(tmp_path, serial):
     broken = _probe(tmp_path, "break-a-helper")
     assert broken["status"] == [1, 0]
     # What the failed helper would have compiled, the engine compiled itself.
-    assert broken["compiled"]["apply_event"] == 1
+    assert all(broken["compiled"][p.__name__] == 1 for p in EB.PREBUILD[0]), broken["compiled"]
     assert (broken["violin"], broken["poly-pad"]) == (serial["violin"], serial["poly-pad"])
 
 

@@ -93,6 +93,11 @@ class CallbackState:
         inst = engine.instrument
         self.engine = engine
         self.calls = callback_entries.entries(engine.precision, engine.lane_width)
+        if self.calls.backend == "numba" and engine.kernels.name != "numba":
+            # numba's callback runs numba's block, whose parts this process must have
+            # compiled (their table, kernels.part_table) even where the engine itself
+            # runs the engine library
+            engine.compile_kernels(engine.channels)
         self.tstate, self.tfloat, self.maps = midi_rt.build_translator(
             mappings if mappings is not None else (inst.midi_map or DEFAULT_MAPPINGS),
             pitch_bend_range_semitones=inst.pitch_bend_range_semitones, mpe=inst.mpe,

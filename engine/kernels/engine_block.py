@@ -38,6 +38,7 @@ from numba import njit, types
 from ._flags import KERNEL, PART, helper
 from . import string_lanes as SL
 from . import string_modal as S
+from .part_table import by_address
 
 # The layout: one definition, numba-free (block_layout).
 from .block_layout import *  # noqa: E402,F401,F403
@@ -431,6 +432,13 @@ def reset_engine(vinfo, vflt, vparam, chparam, eng, lanes, lane_i, lane_f, body_
     eng[E_SERIAL] = 0
 
 
+# engine_process reaches its parts through the part table (part_table): it compiles
+# without them, and nothing below it is optimised again inside it.
+process_chunk_by_address = by_address(SL.process_chunk)
+apply_event_by_address = by_address(apply_event)
+silence_voice_by_address = by_address(silence_voice)
+
+
 @helper
 def idle_died_away(nv, vinfo, vflt, ctl, efl, lanes, lane_f, body_lanes, ist, fst):
     """At a point of the idle grid: released strings, bow off, whose output stayed
@@ -439,7 +447,7 @@ def idle_died_away(nv, vinfo, vflt, ctl, efl, lanes, lane_f, body_lanes, ist, fs
     for v in range(nv):
         if (vinfo[v, V_STATE] == RELEASED and ctl[v, P_CONTACT] < 1e-3
                 and vflt[v, VF_PEAK] < efl[F_IDLE_LEVEL]):
-            silence_voice(v, vinfo, lanes, lane_f, body_lanes, ist, fst, ctl)
+            silence_voice_by_address(v, vinfo, lanes, lane_f, body_lanes, ist, fst, ctl)
         vflt[v, VF_PEAK] = 0.0
 
 
@@ -472,17 +480,17 @@ def engine_process(frames, out, events, n_events, order, phys, coef, lanes, lane
                     # Control ticks on the engine's clock, not the chunk's: a string's
                     # ticks then do not depend on which strings share its chunk.
                     lane_i[c, SL.LI_CLOCK] = eng[E_SAMPLE] + pos
-                    SL.process_chunk(end - pos, pos, c, phys, coef, lanes, lane_i, lane_f, ist,
-                                     fst, ctl, alpha, tgt, body_lanes, body_scale, bridge_scale,
-                                     mix_body, mix_bridge, probe_v, probe_stick, vflt,
-                                     np.int64(VF_PEAK), nv)
+                    process_chunk_by_address(
+                        end - pos, pos, c, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl,
+                        alpha, tgt, body_lanes, body_scale, bridge_scale, mix_body, mix_bridge,
+                        probe_v, probe_stick, vflt, np.int64(VF_PEAK), nv)
             pos = end
             if pos == grid_at:
                 idle_died_away(nv, vinfo, vflt, ctl, efl, lanes, lane_f, body_lanes, ist, fst)
         if i < n_events and ev_at == pos:
-            apply_event(events[order[i]], eng[E_SAMPLE] + pos, tgt, vinfo, vflt, vparam,
-                        chparam, gparam, eng, efl, pmin, pmax, lanes, lane_f, body_lanes, ist,
-                        fst, ctl, phys)
+            apply_event_by_address(events[order[i]], eng[E_SAMPLE] + pos, tgt, vinfo, vflt,
+                                   vparam, chparam, gparam, eng, efl, pmin, pmax, lanes,
+                                   lane_f, body_lanes, ist, fst, ctl, phys)
             i += 1
         elif pos >= frames:
             break
@@ -496,21 +504,17 @@ def engine_process(frames, out, events, n_events, order, phys, coef, lanes, lane
 
 
 # engine_process's parts compiled on their own (_flags.PART, not helpers), so that a
-# cold start can compile them side by side: engine.prebuild gives each tuple to a
+# cold start can compile them side by side: runtime.prebuild gives each tuple to a
 # helper process, which compiles it in order, first waiting for what it needs from
-# the other. Split by measured serial compile times (docs/plans/issue14.md, section
-# 3.2, cold-start notes): helper 0's transition_lanes, exponential_lanes and
-# output_lanes (about as long as helper 1's small parts and retune) are ready
-# when helper 1 reaches process_chunk, so it never waits; helper 0 then compiles
-# apply_event and the two activation kernels the engine would otherwise compile
-# after the helpers, serially. The engine itself then compiles engine_process only.
-PREBUILD = ((SL.transition_lanes, SL.exponential_lanes, SL.output_lanes, apply_event,
-             init_voices, reset_engine),
-            (silence_voice, allocate_poly, SL.retune, SL.process_chunk))
-PREBUILD_NEEDS = {SL.process_chunk: (SL.transition_lanes, SL.exponential_lanes,
-                                     SL.output_lanes),
-                  apply_event: (silence_voice, allocate_poly),
-                  reset_engine: (silence_voice,)}
+# the other, while the engine compiles engine_process (it calls its parts by
+# address, part_table, so it needs none of them compiled). Split by measured serial
+# compile times (docs/plans/issue14.md, step 6): about 4.5 s each on the
+# development VM, and neither helper waits for the other (what a part links, its
+# callee compiled by direct call, is in its own helper, earlier).
+PREBUILD = ((SL.transition_lanes, SL.retune, SL.output_lanes, SL.exponential_lanes,
+             init_voices),
+            (silence_voice, allocate_poly, apply_event, SL.process_chunk, reset_engine))
+PREBUILD_NEEDS = {}
 # The parts' arguments are engine_process's arguments of the same name, or these,
 # which engine_process and its parts compute.
 PART_OWN_TYPES = {name: types.int64 for name in ("start", "n", "now", "c", "v", "lane", "o",

@@ -30,10 +30,11 @@ by ``v`` as in ``string_modal``.
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, types
 
 from ._flags import KERNEL, PART, helper
 from . import string_modal as S
+from .part_table import by_address
 from .lanes_layout import *  # noqa: F401,F403  (the layout: one definition, numba-free)
 from .lanes_simd import (  # noqa: F401  (LANES, LANES32 and width_of: re-exported)
     LANES, LANES32, body_pass, bow_pass, fir_pass, flush_pass, is_single, lanes_of, modal_pass,
@@ -187,7 +188,8 @@ def _chunk_tick(c, every, phys, coef, lanes, lane_i, lane_f, ist, fst, body_lane
         beta = lane_f[c, (LF_CTL + S.K_BETA) * L + lane]
         if (ist[v, S.I_DIRTY] == 1 or abs(pitch - fst[v, S.F_PITCH]) > S.PITCH_EPS
                 or abs(beta - fst[v, S.F_BETA]) > S.BETA_EPS):
-            retune(v, c, lane, phys, coef, lanes, lane_i, lane_f, ist, fst, nvoices)
+            retune_by_address(v, c, lane, phys, coef, lanes, lane_i, lane_f, ist, fst,
+                              nvoices)
         # dB -> linear costs a pow: only when the gain moved.
         db = lane_f[c, (LF_CTL + S.K_GAIN_DB) * L + lane]
         if db != lane_f[c, LF_GAIN_DB * L + lane]:
@@ -397,6 +399,14 @@ def _retro_lane(c, lane, cur, nxt, mact, retro, lanes):
             lanes[c, _at(j, R_STATE0 + nxt, lane, L)] += lanes[c, _at(j, R_A, lane, L)] * x
 
 
+# process_chunk reaches its rare parts through the part table (part_table): not
+# linked into it, so a cold start neither waits for them nor optimises them twice.
+retune_by_address = by_address(retune)
+exponential_lanes_by_address = by_address(exponential_lanes, types.int64)
+transition_lanes_by_address = by_address(transition_lanes)
+output_lanes_by_address = by_address(output_lanes)
+
+
 @njit(**PART)
 def process_chunk(n, start, c, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl, alpha, tgt,
                   body_lanes, body_scale, bridge_scale, mix_body, mix_bridge,
@@ -441,9 +451,9 @@ def process_chunk(n, start, c, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl,
         fir_pass(lanes, ntaps, lane_f, f_off, lane_i[c, LI_HPOS])
         events = bow_pass(lanes, lane_f, f_off)
         if lane_i[c, LI_EXP] > 0:
-            events |= exponential_lanes(c, phys, lanes, lane_i, lane_f)
+            events |= exponential_lanes_by_address(c, phys, lanes, lane_i, lane_f)
         if events:
-            transition_lanes(c, phys, lanes, lane_i, lane_f, ist, fst)
+            transition_lanes_by_address(c, phys, lanes, lane_i, lane_f, ist, fst)
         push_pass(lanes, lane_f, f_off, lane_i[c, LI_HPOS], ntaps)
         lane_i[c, LI_HPOS] = lane_i[c, LI_HPOS] + 1 if lane_i[c, LI_HPOS] + 1 < ntaps else 0
         body_pass(lanes, n_res, body_lanes, b_off, lane_f, f_off + LF_BRIDGE * L,
@@ -454,8 +464,8 @@ def process_chunk(n, start, c, phys, coef, lanes, lane_i, lane_f, ist, fst, ctl,
             mix_bridge[o] = lane_f[c, LF_MIX * L]
             mix_body[o] = lane_f[c, LF_MIX * L + 1]
         else:
-            output_lanes(c, o, lanes, lane_i, lane_f, body_lanes, ist, fst, bridge_scale,
-                         body_scale, mix_body, mix_bridge)
+            output_lanes_by_address(c, o, lanes, lane_i, lane_f, body_lanes, ist, fst,
+                                    bridge_scale, body_scale, mix_body, mix_bridge)
         for lane in range(L):
             if lane_i[c, LI_ON + lane] == 1:
                 probe_v[base + lane, o] = lane_f[c, LF_VEL * L + lane]

@@ -47,7 +47,8 @@ CHANNELS = 2                 # the kernel object's output is frames x 2 (UT_CHAN
 # event constants they read) and this library's builder.
 DEPENDS = ("adapters/_native.py", "adapters/plugin/native_core.py", "adapters/engine_lib.py",
            "adapters/engine_lib.c", "adapters/_native_jit.py", "adapters/rt_kernels.py",
-           "adapters/callback_layout.py", "adapters/_portaudio.py", "runtime/events.py")
+           "adapters/callback_layout.py", "adapters/_portaudio.py", "runtime/events.py",
+           "runtime/prebuild.py")
 FORMAT = 1                   # of <key>.json
 
 

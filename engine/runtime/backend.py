@@ -29,34 +29,45 @@ class NumbaKernels:
     """engine_block's kernels through numba, on the engine's arrays."""
 
     def __init__(self, engine):
-        from ..kernels import engine_block
+        from ..kernels import engine_block, part_table
+        from . import prebuild
 
         self._eb = engine_block
         self._engine = engine
         self.width = numba_width(engine.lane_dtype)
         self.name = "numba"
-        self.prebuild_status = self._prebuild(engine)
+        out = np.zeros((0, engine.channels), dtype=np.float32)
+        types = prebuild.arg_types((0, out, engine.no_events, 0) + engine._process_args)
+        self.prebuild_status = self._prebuild(types)
+        # The block's parts are called through their addresses (kernels.part_table):
+        # compiled (or loaded) for this engine's arrays before it runs.
+        part_table.fill(lambda part: prebuild.part_types(
+            engine_block.engine_process, types, part, engine_block.PART_OWN_TYPES))
 
     @staticmethod
-    def _prebuild(engine) -> list:
-        """On a cold numba cache, helper processes compile engine_process's parts; the
-        kernels init calls are among them, so waiting loads instead of compiling twice.
-        Their exit statuses (empty when none was needed)."""
+    def _prebuild(types: tuple) -> list:
+        """On a cold numba cache, helper processes compile engine_process's parts while
+        this process compiles engine_process itself (it calls them by address, so it
+        needs none of them); the kernels init calls are among the parts, so waiting
+        loads instead of compiling twice. Their exit statuses (empty when none was
+        needed)."""
         from ..kernels import engine_block as eb
         from . import prebuild
 
         try:
             if not prebuild.enabled() or not prebuild.cache_writable(eb.engine_process):
                 return []
-            out = np.zeros((0, engine.channels), dtype=np.float32)
-            types = prebuild.arg_types((0, out, engine.no_events, 0) + engine._process_args)
             if prebuild.is_cached(eb.engine_process, types) is not False:
                 return []
             helpers = prebuild.Helpers(prebuild.plans(eb.engine_process, types, eb.PREBUILD,
                                                       eb.PREBUILD_NEEDS, eb.PART_OWN_TYPES))
         except Exception:       # they only save time: without them everything compiles here
             return []
-        return helpers.wait()
+        try:
+            eb.engine_process.compile(types)
+        finally:
+            status = helpers.wait()
+        return status
 
     def init(self) -> None:
         e = self._engine

@@ -4,16 +4,16 @@ numba compiles one function at a time, and a cold start (empty numba cache) is
 almost all compilation. engine_process's large parts (the strings' chunk pass and
 its rare paths, the event handling) are therefore compiled on their own: on a
 cold cache two forked helper processes compile them, each saving what it compiled
-to numba's cache, while the engine sets up. When the engine then compiles
-engine_process, numba loads the parts from the cache and only engine_process
-itself is compiled in-process.
+to numba's cache, while the engine compiles engine_process itself (which calls
+its parts by address, ``kernels.part_table``, so it needs none of them). The
+engine then loads the parts from the cache for their table.
 
 The helpers are forked, so they start with everything imported (a fresh
 interpreter would spend 0.3 s importing numba); they only compile, and leave
 with os._exit. The JACK adapter compiles before it opens its client, so no helper
 is forked beside a JACK client's threads. The helpers only save time: a part not
-in the cache when engine_process is compiled (a helper failed or was abandoned,
-the cache is read-only) is compiled in-process as before, so the result never
+in the cache when the engine fills the parts' table (a helper failed or was
+abandoned, the cache is read-only) is compiled in-process, so the result never
 depends on them. ``UNDERTONE_PREBUILD=0`` turns them off; so does having one
 core. How much they save depends on the host running both cores at once
 (``benchmark.parallel_cores``).

@@ -41,7 +41,9 @@ How it is built
    function in front (``_native_jit.define_c_entry``, as ``CEntryPoint`` builds
    it, but calling the kernel by symbol). A module may declare more entries to
    export under their own names (``EXPORTED``: the engine library's callbacks,
-   ``engine_lib``). One numba library links them all and everything they call, its
+   ``engine_lib``). One numba library links them all and everything they call,
+   the block's parts that the kernels call by address too (``kernels.part_table``:
+   the object defines their table, holding the parts' addresses), its
    final module is taken, every function but the entries made internal, dead code removed (numba's CPython wrappers, and
    with them every Python C API reference) and emitted as a PIC object for the
    chosen CPU.
@@ -654,6 +656,17 @@ def _compile_kernels_here(kernel_py: str, out_obj: str, out_ll: str | None, cpu:
                        lambda builder, fnty, f=fndesc.llvm_func_name:
                        cgutils.get_or_insert_function(module, fnty, f),
                        void_return=fndesc.restype == types.none)
+    # The block's parts are called by address (kernels.part_table): this object links
+    # them and holds their table.
+    from ...kernels import engine_block, part_table
+    from ...runtime import prebuild
+
+    parts = part_table.linked_parts(engine_block.engine_process, lambda part, entry_types:
+                                    prebuild.part_types(engine_block.engine_process,
+                                                        entry_types, part,
+                                                        engine_block.PART_OWN_TYPES))
+    libraries.extend(cres.library for cres in parts.values())
+    part_table.define_table(ctx, module, parts)
     t_numba = time.perf_counter() - t0
     with global_compiler_lock:
         lib = codegen.create_library("undertone_core")
@@ -674,7 +687,15 @@ def _compile_kernels_here(kernel_py: str, out_obj: str, out_ll: str | None, cpu:
         else:
             f.linkage = "internal"
     for g in final.global_variables:
-        if not g.is_declaration:
+        if g.is_declaration:
+            continue
+        if g.name == part_table.SYMBOL:
+            # Not internal: LLVM would then see a table nobody writes, call the parts
+            # directly and could inline them, so the object's arithmetic could differ
+            # from numba's (whose calls stay indirect) in the last bit.
+            g.linkage = "external"
+            g.visibility = "hidden"
+        else:
             g.linkage = "internal"
     wanted = set(ENTRIES) | exported_names
     if kept != wanted:
