@@ -11,7 +11,7 @@ limiter above its knee) and the per-chunk call, so the indirect call costs nothi
 audible; the arithmetic is the same code either way.
 
 ``TABLE`` is this process's: numba's cache keeps code, not addresses, so the
-compiled callers name the table by a symbol (``SYMBOL``) and ``fill`` writes the
+compiled callers name the table by a symbol (``SYMBOL``), and ``fill`` writes the
 addresses of the parts compiled for an engine's argument types, before the engine
 runs. A part has one slot per lanes precision (``slot``): a float64 and a float32
 engine may share a process. The native core (plugins, the engine library) defines
@@ -28,7 +28,10 @@ from numba.core import cgutils
 from numba.core.errors import TypingError
 from numba.extending import intrinsic
 
-SYMBOL = "undertone_part_table"
+# One table per copy of the package (the checkout's ``engine`` and the installed
+# ``undertone.engine`` could both be imported): each copy's kernels are cached
+# under their own package name (_flags.SALT), so each names its own table.
+SYMBOL = "undertone_part_table." + __name__.rsplit(".", 1)[0]
 # The parts called by address, by name (their slot order).
 NAMES = ("process_chunk", "apply_event", "silence_voice", "transition_lanes",
          "exponential_lanes", "output_lanes", "retune")
