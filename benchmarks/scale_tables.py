@@ -28,7 +28,7 @@ import soundfile as sf
 ROOT = Path(__file__).resolve().parent.parent
 sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 
-from engine import analysis as A  # noqa: E402
+from undertone.engine.studies import analysis as A  # noqa: E402
 from scales import NOTE_S, PITCH_FROM_S, RANGES, measure, write_scale  # noqa: E402
 
 NAMES = ("C", "C#", "D", "D#", "E", "F", "F#", "G", "G#", "A", "A#", "B")
@@ -37,13 +37,30 @@ CASES = ([(i, r, v) for i in RANGES for r in (44100.0, 48000.0) for v in (50, 11
 TOLERANCE_CENTS = 5.0
 
 
+def _cli(tree: Path, tmp: Path) -> tuple[list, dict]:
+    """How to run ``tree``'s CLI: (command, environment). A tree laid out as the
+    ``undertone`` package (undertone/, engine/, cli/, presets/) runs as that package,
+    its folders gathered under one name in ``tmp`` as an install does; an older tree
+    runs its top-level ``cli.main``."""
+    if not (tree / "undertone" / "__main__.py").is_file():
+        return [sys.executable, "-m", "cli.main"], {**os.environ, "PYTHONPATH": str(tree)}
+    pkg = tmp / f"pkg-{abs(hash(str(tree)))}" / "undertone"
+    if not pkg.is_dir():
+        pkg.mkdir(parents=True)
+        for part in ("engine", "cli", "presets"):
+            (pkg / part).symlink_to(tree / part, target_is_directory=True)
+        for f in (tree / "undertone").glob("*.py"):
+            (pkg / f.name).write_bytes(f.read_bytes())
+    return [sys.executable, "-m", "undertone"], {**os.environ, "PYTHONPATH": str(pkg.parent)}
+
+
 def _render(tree: Path, preset: str, mid: Path, rate: float, wav: Path, probe=None):
-    cmd = [sys.executable, "-m", "cli.main", "render", str(mid), "--preset", preset,
-           "--sample-rate", str(int(rate)), "--float32", "--tail", "0.3", "--quiet",
-           "-o", str(wav)]
+    cmd, env = _cli(tree, wav.parent)
+    cmd += ["render", str(mid), "--preset", preset, "--sample-rate", str(int(rate)),
+            "--float32", "--tail", "0.3", "--quiet", "-o", str(wav)]
     if probe is not None:
         cmd += ["--probe", str(probe)]
-    subprocess.run(cmd, cwd=tree, check=True, env={**os.environ, "PYTHONPATH": str(tree)})
+    subprocess.run(cmd, cwd=tree, check=True, env=env)
     x, _ = sf.read(str(wav), dtype="float64")
     return x if x.ndim == 1 else x[:, 0]
 
