@@ -350,6 +350,47 @@ def test_set_param_refuses_a_value_it_cannot_use_and_changes_nothing(violin, val
     assert np.all(np.isfinite(violin.gparam))
 
 
+def _rows(kind):
+    """One note-on row as float64 C rows, or laid out as the kernels do not take it."""
+    ev = EventBuffer(4)
+    ev.note_on(0, 67, 0.8)
+    rows = ev.data[:ev.count].copy()
+    if kind == "fortran":
+        return np.asfortranarray(np.vstack([rows, rows]))
+    if kind == "float32":
+        return rows.astype(np.float32)
+    if kind == "read-only":
+        rows.flags.writeable = False
+        return rows
+    if kind == "one-dimensional":
+        return rows[0]
+    return rows
+
+
+@pytest.mark.parametrize("kind", ["fortran", "float32", "read-only", "one-dimensional"])
+def test_event_rows_the_kernels_do_not_take_are_refused_before_they_run(violin, kind):
+    """Another layout would compile another block on the audio thread, whose parts'
+    table (kernels.part_table) holds the parts for C-ordered float64 rows."""
+    from undertone.engine.errors import ParameterError
+    violin.reset()
+    out = np.zeros((128, 1), np.float32)
+    with pytest.raises(ParameterError) as info:
+        violin.process(out, _rows(kind))
+    message = str(info.value)
+    assert "\n" not in message and "C-ordered" in message and "float64" in message
+    assert not np.any(out) and violin.sounding_voices() == 0
+    violin.process(out, _rows("c"))             # the same note as rows it takes
+    for _ in range(20):
+        violin.process(out, None)
+    assert violin.sounding_voices() == 1 and np.any(out)
+
+
+def test_an_output_buffer_of_another_dtype_is_refused(violin):
+    from undertone.engine.errors import ParameterError
+    with pytest.raises(ParameterError, match="float32"):
+        violin.process(np.zeros((128, 1), np.float64), None)
+
+
 @pytest.mark.parametrize("key", [P.N_PARAMS, -1, 2.5, True, "loudness", None])
 def test_an_unknown_parameter_is_refused_with_the_engines_error(violin, key):
     from undertone.engine.errors import ParameterError

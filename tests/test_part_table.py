@@ -112,3 +112,34 @@ def test_a_second_signature_for_one_slot_is_a_typing_error(monkeypatch):
     other[8] = types.float32                  # bridge_scale of another type
     with pytest.raises(TypingError, match="called by address with two signatures"):
         njit(cache=False)(caller).compile(tuple(other))
+    # the same against the part the slot holds, with no caller typed in this process
+    # (a cached caller's process)
+    monkeypatch.delitem(PT.CALLED, k)
+    monkeypatch.setitem(PT.FILLED, k, argtypes)
+    with pytest.raises(TypingError, match="called by address with two signatures"):
+        njit(cache=False)(caller).compile(tuple(other))
+    assert k not in PT.CALLED                 # the refused caller recorded nothing
+
+
+def test_an_empty_slot_skips_its_part_instead_of_calling_address_0():
+    """A table nobody filled is a bug; on the audio thread it must cost the sound,
+    not the process."""
+    from undertone.engine.runtime.events import EventBuffer
+
+    eng = _engine()
+    k = PT.slot("process_chunk", "float64")
+    address = PT.TABLE[k]
+    ev = EventBuffer(4)
+    ev.note_on(0, 55, 0.8)
+    out = np.zeros((64, 1), np.float32)
+    try:
+        PT.TABLE[k] = 0
+        eng.process(out, ev)
+        for _ in range(10):
+            eng.process(out, None)
+        assert not np.any(out)                  # no string advanced: silence
+    finally:
+        PT.TABLE[k] = address
+    for _ in range(40):
+        eng.process(out, None)
+    assert np.any(out)                          # the same engine plays with its slot filled

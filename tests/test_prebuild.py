@@ -80,8 +80,10 @@ def _probe(cache_dir, mode="plain", **extra):
 
 @pytest.fixture(scope="module")
 def serial(tmp_path_factory):
-    """A cold start without helpers: every part compiled in the engine's process."""
-    return _probe(tmp_path_factory.mktemp("serial"), UNDERTONE_PREBUILD="0")
+    """A cold start without helpers: every part compiled in the engine's process
+    (``dir``: the numba cache it filled)."""
+    cache = tmp_path_factory.mktemp("serial")
+    return dict(_probe(cache, UNDERTONE_PREBUILD="0"), dir=str(cache))
 
 
 def test_each_part_is_compiled_for_the_types_prebuild_predicts(serial):
@@ -144,6 +146,26 @@ def test_a_cold_start_loads_the_parts_the_helpers_compiled(tmp_path, serial):
     warm = _probe(tmp_path)
     assert warm["status"] == [] and warm["process_cached"] is True
     assert (warm["violin"], warm["poly-pad"]) == (serial["violin"], serial["poly-pad"])
+
+
+def test_a_start_whose_parts_are_missing_runs_the_helpers(tmp_path, serial):
+    """engine_process is saved seconds before the last part: a start interrupted in
+    between leaves it cached and parts missing. The next start compiles those in
+    the helpers again, not one by one in the engine's process."""
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("one core: the engine runs no compile helpers (by design)")
+    import shutil
+    cache = tmp_path / "cache"
+    shutil.copytree(serial["dir"], cache)
+    gone = [f for f in cache.rglob("*.nbi") if f.name.split("-")[0].split(".")[-1]
+            in {p.__name__ for p in EB.PREBUILD[1]}]
+    assert gone
+    for index in gone:
+        index.unlink()
+    again = _probe(cache)
+    assert again["status"] == [0, 0]
+    assert not any(again["compiled"].values()), again["compiled"]
+    assert (again["violin"], again["poly-pad"]) == (serial["violin"], serial["poly-pad"])
 
 
 def test_a_failed_helper_costs_only_time(tmp_path, serial):

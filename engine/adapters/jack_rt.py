@@ -57,6 +57,7 @@ import logging
 
 import numpy as np
 
+from ..runtime import backend
 from ..runtime import events as E
 from ..errors import DeviceError, ParameterError
 from ..midi import rt_tables as midi_rt
@@ -94,10 +95,11 @@ class CallbackState:
         self.engine = engine
         self.calls = callback_entries.entries(engine.precision, engine.lane_width)
         if self.calls.backend == "numba" and engine.kernels.name != "numba":
-            # numba's callback runs numba's block, whose parts this process must have
-            # compiled (their table, kernels.part_table) even where the engine itself
-            # runs the engine library
-            engine.compile_kernels(engine.channels)
+            # numba's callback runs numba's block, which reaches its parts through this
+            # process's table (kernels.part_table), even where the engine itself runs
+            # the engine library: filled here, in this process (no compile helpers:
+            # libjack's threads may exist by now)
+            backend.fill_parts(engine)
         self.tstate, self.tfloat, self.maps = midi_rt.build_translator(
             mappings if mappings is not None else (inst.midi_map or DEFAULT_MAPPINGS),
             pitch_bend_range_semitones=inst.pitch_bend_range_semitones, mpe=inst.mpe,

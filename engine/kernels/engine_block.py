@@ -509,8 +509,10 @@ def engine_process(frames, out, events, n_events, order, phys, coef, lanes, lane
 # the other, while the engine compiles engine_process (it calls its parts by
 # address, part_table, so it needs none of them compiled). Split by measured serial
 # compile times (docs/plans/issue14.md, step 6): about 4.5 s each on the
-# development VM, and neither helper waits for the other (what a part links, its
-# callee compiled by direct call, is in its own helper, earlier).
+# development VM, and neither helper waits for the other: the parts a part calls
+# directly (silence_voice, allocate_poly) are in its own helper, earlier. A small
+# kernel reached from two processes (soft_limit: output_lanes and engine_process)
+# may be compiled in both.
 PREBUILD = ((SL.transition_lanes, SL.retune, SL.output_lanes, SL.exponential_lanes,
              init_voices),
             (silence_voice, allocate_poly, apply_event, SL.process_chunk, reset_engine))

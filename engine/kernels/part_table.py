@@ -43,9 +43,12 @@ ll.add_symbol(SYMBOL, TABLE.ctypes.data)
 
 # name -> (dispatcher, declared result type, position of its ``lanes`` argument)
 PARTS = {}
-# slot -> the argument types this process's callers compiled a call with (a second,
-# different signature for one slot is a typing error: the table holds one address)
+# slot -> the argument types this process's callers compiled a call with, and the
+# types of the part whose address the slot holds. A caller typed against a slot with
+# other types is a typing error, a part filled against a caller of other types a
+# RuntimeError: the table holds one address per slot.
 CALLED = {}
+FILLED = {}
 
 
 def slot(name: str, precision: str) -> int:
@@ -66,21 +69,32 @@ def by_address(dispatcher, returns=types.none):
         argtys = tuple(args[0].types) if len(args) == 1 and isinstance(
             args[0], types.StarArgTuple) else tuple(args)
         k = slot(name, str(argtys[lanes_at].dtype))
-        if CALLED.setdefault(k, argtys) != argtys:
+        plain = tuple(types.unliteral(t) for t in argtys)
+        want = FILLED.get(k) or CALLED.get(k) or plain
+        if plain != want:
             raise TypingError(f"{name} is called by address with two signatures: "
-                              f"{CALLED[k]} and {argtys}")
+                              f"{want} and {plain}")
+        CALLED[k] = plain
+        sig = returns(types.StarArgTuple.from_types(argtys))
 
         def codegen(context, builder, sig, llargs):
-            fnty = context.call_conv.get_function_type(returns, list(argtys))
+            fnty = context.call_conv.get_function_type(returns, list(CALLED[k]))
+            values = [context.cast(builder, v, t, u) for v, t, u in zip(
+                cgutils.unpack_tuple(builder, llargs[0]), argtys, CALLED[k])]
             addr = builder.load(cgutils.gep(builder, table_global(builder.module), 0, k))
-            fn = builder.inttoptr(addr, fnty.as_pointer())
-            status, res = context.call_conv.call_function(
-                builder, fn, returns, list(argtys), cgutils.unpack_tuple(builder, llargs[0]))
-            with cgutils.if_unlikely(builder, status.is_error):
-                context.call_conv.return_status_propagate(builder, status)
-            return res
+            result = cgutils.alloca_once_value(builder, context.get_constant_null(returns))
+            # An empty slot (a table nobody filled: a bug) skips the part rather than
+            # jumping to address 0 on the audio thread.
+            with builder.if_then(cgutils.is_not_null(builder, addr), likely=True):
+                status, res = context.call_conv.call_function(
+                    builder, builder.inttoptr(addr, fnty.as_pointer()), returns,
+                    list(CALLED[k]), values)
+                with cgutils.if_unlikely(builder, status.is_error):
+                    context.call_conv.return_status_propagate(builder, status)
+                builder.store(res, result)
+            return builder.load(result)
 
-        return returns(types.StarArgTuple.from_types(argtys)), codegen
+        return sig, codegen
 
     call.__name__ = call.__qualname__ = f"{name}_by_address"
     return call
@@ -102,6 +116,9 @@ def compiled(name: str, argtypes: tuple):
     if CALLED.get(k, argtypes) != argtypes:
         raise RuntimeError(f"{name}: its callers were compiled for {CALLED[k]}, "
                            f"the engine's arrays give {argtypes}")
+    if FILLED.get(k, argtypes) != argtypes:
+        raise RuntimeError(f"{name}: its slot holds the part for {FILLED[k]}, the engine's "
+                           f"arrays give {argtypes}")
     dispatcher.compile(argtypes)
     cres = dispatcher.overloads[argtypes]
     if cres.signature.return_type != returns:
@@ -114,8 +131,10 @@ def fill(part_types) -> None:
     """Write the address of each part, compiled for ``part_types(dispatcher)`` (its
     argument types), into the table."""
     for name, (dispatcher, _returns, _at) in PARTS.items():
-        k, cres = compiled(name, part_types(dispatcher))
+        argtypes = part_types(dispatcher)
+        k, cres = compiled(name, argtypes)
         TABLE[k] = cres.library.get_pointer_to_function(cres.fndesc.llvm_func_name)
+        FILLED[k] = argtypes
 
 
 def linked_parts(entry, part_types) -> dict:

@@ -29,20 +29,15 @@ class NumbaKernels:
     """engine_block's kernels through numba, on the engine's arrays."""
 
     def __init__(self, engine):
-        from ..kernels import engine_block, part_table
-        from . import prebuild
+        from ..kernels import engine_block
 
         self._eb = engine_block
         self._engine = engine
         self.width = numba_width(engine.lane_dtype)
         self.name = "numba"
-        out = np.zeros((0, engine.channels), dtype=np.float32)
-        types = prebuild.arg_types((0, out, engine.no_events, 0) + engine._process_args)
+        types = entry_types(engine)
         self.prebuild_status = self._prebuild(types)
-        # The block's parts are called through their addresses (kernels.part_table):
-        # compiled (or loaded) for this engine's arrays before it runs.
-        part_table.fill(lambda part: prebuild.part_types(
-            engine_block.engine_process, types, part, engine_block.PART_OWN_TYPES))
+        fill_parts(engine, types)
 
     @staticmethod
     def _prebuild(types: tuple) -> list:
@@ -57,17 +52,21 @@ class NumbaKernels:
         try:
             if not prebuild.enabled() or not prebuild.cache_writable(eb.engine_process):
                 return []
-            if prebuild.is_cached(eb.engine_process, types) is not False:
+            plans = prebuild.plans(eb.engine_process, types, eb.PREBUILD, eb.PREBUILD_NEEDS,
+                                   eb.PART_OWN_TYPES)
+            # any part missing (a start interrupted after engine_process was saved, say)
+            if all(prebuild.is_cached(part, ptypes) is True
+                   for plan in plans for (part, ptypes), _waits in plan):
                 return []
-            helpers = prebuild.Helpers(prebuild.plans(eb.engine_process, types, eb.PREBUILD,
-                                                      eb.PREBUILD_NEEDS, eb.PART_OWN_TYPES))
+            helpers = prebuild.Helpers(plans)
         except Exception:       # they only save time: without them everything compiles here
             return []
         try:
             eb.engine_process.compile(types)
-        finally:
-            status = helpers.wait()
-        return status
+        except BaseException:
+            helpers.wait(timeout_s=0.0)         # stops them: their work is of no use now
+            raise
+        return helpers.wait()
 
     def init(self) -> None:
         e = self._engine
@@ -82,3 +81,21 @@ class NumbaKernels:
     def process(self, frames: int, out: np.ndarray, rows: np.ndarray, n: int) -> None:
         self._eb.engine_process(frames, out, rows, n, *self._engine._process_args)
 
+
+def entry_types(engine) -> tuple:
+    """numba's types of engine_process's arguments for ``engine``'s own arrays."""
+    from . import prebuild
+
+    out = np.zeros((0, engine.channels), dtype=np.float32)
+    return prebuild.arg_types((0, out, engine.no_events, 0) + engine._process_args)
+
+
+def fill_parts(engine, types: tuple | None = None) -> None:
+    """The block's parts, compiled (or loaded) for ``engine``'s arrays, into the table
+    its callers reach them by (``kernels.part_table``): before numba's block runs."""
+    from ..kernels import engine_block, part_table
+    from . import prebuild
+
+    types = entry_types(engine) if types is None else types
+    part_table.fill(lambda part: prebuild.part_types(engine_block.engine_process, types, part,
+                                                     engine_block.PART_OWN_TYPES))

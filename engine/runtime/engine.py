@@ -229,15 +229,16 @@ class Engine:
         or None.
         """
         frames = out.shape[0]
-        if frames > self.max_block or out.ndim != 2 or out.shape[1] != self.channels:
-            raise ParameterError(f"output buffer of shape {out.shape}; expected (frames <= "
-                                 f"{self.max_block}, {self.channels}) float32")
+        if (frames > self.max_block or out.ndim != 2 or out.shape[1] != self.channels
+                or out.dtype != np.float32):
+            raise ParameterError(f"output buffer of shape {out.shape} {out.dtype}; expected "
+                                 f"(frames <= {self.max_block}, {self.channels}) float32")
         if isinstance(events, EventBuffer):
             rows, n = events.data, events.count
         elif events is None:
             rows, n = self.no_events, 0
         else:
-            rows, n = events, events.shape[0]
+            rows, n = _event_rows(events), events.shape[0]
         if n > self.order.shape[0]:
             raise ParameterError(f"{n} events in one block; at most {self.order.shape[0]}")
         self.kernels.process(frames, out, rows, n)
@@ -294,3 +295,17 @@ def _spec(key) -> P.Param:
 
 def _midi_key(freq_hz: float) -> float:
     return 69.0 + 12.0 * np.log2(freq_hz / 440.0)
+
+
+def _event_rows(events) -> np.ndarray:
+    """``events`` as the kernels take them, or a ParameterError: the compiled block and
+    its parts (kernels.part_table) are built for writable C-ordered float64 rows, and
+    another layout would need a compile on the audio thread."""
+    if not (isinstance(events, np.ndarray) and events.dtype == np.float64 and events.ndim == 2
+            and events.shape[1] == EV_FIELDS and events.flags.c_contiguous
+            and events.flags.writeable):
+        shape = getattr(events, "shape", None)
+        dtype = getattr(events, "dtype", type(events).__name__)
+        raise ParameterError(f"events of shape {shape} {dtype}; expected an EventBuffer, None "
+                             f"or a writable C-ordered (n, {EV_FIELDS}) float64 array")
+    return events
