@@ -16,7 +16,7 @@ from undertone.engine.kernels import engine_block as EB
 from undertone.engine.kernels import part_table as PT
 from undertone.engine.kernels import string_lanes as SL
 from undertone.engine.model import presets
-from undertone.engine.runtime import prebuild
+from undertone.engine.runtime import backend
 from undertone.engine.runtime.engine import Engine
 
 
@@ -27,13 +27,11 @@ def _engine(precision="float64"):
 
 
 def _entry_types(eng):
-    out = np.zeros((0, eng.channels), dtype=np.float32)
-    return prebuild.arg_types((0, out, eng.no_events, 0) + eng._process_args)
+    return backend.entry_types(eng)
 
 
 def _part_types(eng, dispatcher):
-    return prebuild.part_types(EB.engine_process, _entry_types(eng), dispatcher,
-                               EB.PART_OWN_TYPES)
+    return backend.part_types(dispatcher, backend.entry_types(eng))
 
 
 def _defined_functions(llvm_ir: str) -> list:
@@ -82,7 +80,7 @@ def test_a_part_compiled_for_other_types_than_its_callers_is_refused(monkeypatch
     # what a caller compiled with a non-contiguous lanes array would have recorded
     other = tuple(types.float64[:, :] if t == argtypes[2] else t for t in argtypes)
     monkeypatch.setitem(PT.CALLED, k, other)
-    with pytest.raises(RuntimeError, match="output_lanes: its callers were compiled for"):
+    with pytest.raises(RuntimeError, match="output_lanes: its slot and callers are bound to"):
         PT.compiled("output_lanes", argtypes)
 
 

@@ -180,19 +180,18 @@ def test_callback_code_never_takes_the_gil():
             assert "numba_gil_ensure" not in entry.llvm_ir, name
             assert N.python_api_calls(entry.llvm_ir) == [], name
     # the block's parts, which the callback reaches by address (kernels.part_table)
-    from undertone.engine.kernels import engine_block as EB, part_table as PT
-    from undertone.engine.runtime import prebuild
+    from undertone.engine.kernels import part_table as PT
+    from undertone.engine.runtime import backend
 
     eng = Engine(presets.load_instrument("violin"))
     eng.activate(48000, 64, 2, backend="numba")
-    entry_types = prebuild.arg_types((0, np.zeros((0, 2), np.float32), eng.no_events, 0)
-                                     + eng._process_args)
+    entry_types = backend.entry_types(eng)
     for name, (part, _returns, _at) in PT.PARTS.items():
         options = {k: v for k, v in part.targetoptions.items() if k != "nopython"}
         # the code the callback calls: a part's Python wrapper (silence_voice has one
         # for Python callers) is never reached from it
         fresh = njit(**dict(options, cache=False, no_cpython_wrapper=True))(part.py_func)
-        argtypes = prebuild.part_types(EB.engine_process, entry_types, part, EB.PART_OWN_TYPES)
+        argtypes = backend.part_types(part, entry_types)
         fresh.compile(argtypes)
         part_ir = fresh.inspect_llvm(argtypes)
         assert "numba_gil_ensure" not in part_ir and N.python_api_calls(part_ir) == [], name

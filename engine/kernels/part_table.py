@@ -70,17 +70,17 @@ def by_address(dispatcher, returns=types.none):
             args[0], types.StarArgTuple) else tuple(args)
         k = slot(name, str(argtys[lanes_at].dtype))
         plain = tuple(types.unliteral(t) for t in argtys)
-        want = FILLED.get(k) or CALLED.get(k) or plain
-        if plain != want:
+        other = _conflict(k, plain)
+        if other is not None:
             raise TypingError(f"{name} is called by address with two signatures: "
-                              f"{want} and {plain}")
+                              f"{other} and {plain}")
         CALLED[k] = plain
         sig = returns(types.StarArgTuple.from_types(argtys))
 
         def codegen(context, builder, sig, llargs):
-            fnty = context.call_conv.get_function_type(returns, list(CALLED[k]))
+            fnty = context.call_conv.get_function_type(returns, list(plain))
             values = [context.cast(builder, v, t, u) for v, t, u in zip(
-                cgutils.unpack_tuple(builder, llargs[0]), argtys, CALLED[k])]
+                cgutils.unpack_tuple(builder, llargs[0]), argtys, plain)]
             addr = builder.load(cgutils.gep(builder, table_global(builder.module), 0, k))
             result = cgutils.alloca_once_value(builder, context.get_constant_null(returns))
             # An empty slot (a table nobody filled: a bug) skips the part rather than
@@ -88,7 +88,7 @@ def by_address(dispatcher, returns=types.none):
             with builder.if_then(cgutils.is_not_null(builder, addr), likely=True):
                 status, res = context.call_conv.call_function(
                     builder, builder.inttoptr(addr, fnty.as_pointer()), returns,
-                    list(CALLED[k]), values)
+                    list(plain), values)
                 with cgutils.if_unlikely(builder, status.is_error):
                     context.call_conv.return_status_propagate(builder, status)
                 builder.store(res, result)
@@ -108,17 +108,24 @@ def table_global(module):
         return ir.GlobalVariable(module, ir.ArrayType(ir.IntType(64), N_SLOTS), SYMBOL)
 
 
+def _conflict(k: int, argtypes: tuple):
+    """Other argument types than ``argtypes`` that slot ``k`` is bound to in this
+    process (by the part it holds or the callers typed against it), or None."""
+    for bound in (FILLED.get(k, argtypes), CALLED.get(k, argtypes)):
+        if bound != argtypes:
+            return bound
+    return None
+
+
 def compiled(name: str, argtypes: tuple):
     """Part ``name`` compiled (or loaded from numba's cache) for ``argtypes``: its
     compile result, checked against the declared result and the callers' types."""
     dispatcher, returns, lanes_at = PARTS[name]
     k = slot(name, str(argtypes[lanes_at].dtype))
-    if CALLED.get(k, argtypes) != argtypes:
-        raise RuntimeError(f"{name}: its callers were compiled for {CALLED[k]}, "
-                           f"the engine's arrays give {argtypes}")
-    if FILLED.get(k, argtypes) != argtypes:
-        raise RuntimeError(f"{name}: its slot holds the part for {FILLED[k]}, the engine's "
-                           f"arrays give {argtypes}")
+    other = _conflict(k, argtypes)
+    if other is not None:
+        raise RuntimeError(f"{name}: its slot and callers are bound to {other}, the "
+                           f"engine's arrays give {argtypes}")
     dispatcher.compile(argtypes)
     cres = dispatcher.overloads[argtypes]
     if cres.signature.return_type != returns:
@@ -127,11 +134,11 @@ def compiled(name: str, argtypes: tuple):
     return k, cres
 
 
-def fill(part_types) -> None:
-    """Write the address of each part, compiled for ``part_types(dispatcher)`` (its
-    argument types), into the table."""
+def fill(part_types, entry_types: tuple) -> None:
+    """Write the address of each part, compiled for ``part_types(part, entry_types)``
+    (its argument types when engine_process has ``entry_types``), into the table."""
     for name, (dispatcher, _returns, _at) in PARTS.items():
-        argtypes = part_types(dispatcher)
+        argtypes = part_types(dispatcher, entry_types)
         k, cres = compiled(name, argtypes)
         TABLE[k] = cres.library.get_pointer_to_function(cres.fndesc.llvm_func_name)
         FILLED[k] = argtypes

@@ -90,12 +90,18 @@ def entry_types(engine) -> tuple:
     return prebuild.arg_types((0, out, engine.no_events, 0) + engine._process_args)
 
 
+def part_types(part, types: tuple) -> tuple:
+    """numba's types of ``part``'s arguments when engine_process has ``types``."""
+    from ..kernels import engine_block
+    from . import prebuild
+
+    return prebuild.part_types(engine_block.engine_process, types, part,
+                               engine_block.PART_OWN_TYPES)
+
+
 def fill_parts(engine, types: tuple | None = None) -> None:
     """The block's parts, compiled (or loaded) for ``engine``'s arrays, into the table
     its callers reach them by (``kernels.part_table``): before numba's block runs."""
-    from ..kernels import engine_block, part_table
-    from . import prebuild
+    from ..kernels import part_table
 
-    types = entry_types(engine) if types is None else types
-    part_table.fill(lambda part: prebuild.part_types(engine_block.engine_process, types, part,
-                                                     engine_block.PART_OWN_TYPES))
+    part_table.fill(part_types, entry_types(engine) if types is None else types)

@@ -659,12 +659,9 @@ def _compile_kernels_here(kernel_py: str, out_obj: str, out_ll: str | None, cpu:
     # The block's parts are called by address (kernels.part_table): this object links
     # them and holds their table.
     from ...kernels import engine_block, part_table
-    from ...runtime import prebuild
+    from ...runtime import backend
 
-    parts = part_table.linked_parts(engine_block.engine_process, lambda part, entry_types:
-                                    prebuild.part_types(engine_block.engine_process,
-                                                        entry_types, part,
-                                                        engine_block.PART_OWN_TYPES))
+    parts = part_table.linked_parts(engine_block.engine_process, backend.part_types)
     libraries.extend(cres.library for cres in parts.values())
     part_table.define_table(ctx, module, parts)
     t_numba = time.perf_counter() - t0
