@@ -748,6 +748,7 @@ LIVE_NOTES = ((0, 57, 36000), (168000, 76, 36000))   # (start, key, length) in t
 LIVE_VELOCITY = 64                          # jack_midiseq's
 SETTLE_S = 0.15                             # pitch measured past the attack ...
 LSB24 = 2.0 ** -23                          # jack_rec -b 24
+SHIFT_PERIODS = 8                           # periods one xrun may move the recording by
 
 
 @pytest.mark.live
@@ -801,24 +802,23 @@ def test_jalv_live_plays_the_engines_notes_at_pitch(built, jack_server, tmp_path
              for _, key, _ in LIVE_NOTES for f0 in [440.0 * 2 ** ((key - 69) / 12)]}
         key = min(c, key=lambda k: abs(c[k]) if np.isfinite(c[k]) else np.inf)
         seg = x[o:end]
-        # An xrun of jalv's drops or repeats a period of its engine's clock against the
-        # recording, and so moves the idle grid of every later note by a period. In a CI
-        # run of 2026-12-17 jalv had 2 xruns and 3 of 5 notes were 10-14 LSB off at their
-        # tails' end: two of them were the Engine's sample for sample on the grid moved by
-        # 2 periods, the third the note an xrun fell in. So a note is also compared on
-        # the grid moved by up to as many periods as there were xruns (4 at most); it is
-        # exact only if it matches sample for sample on one of them.
-        diffs = []
-        for k in sorted(range(-min(spoiled, 4), min(spoiled, 4) + 1), key=abs):
-            phase = (o - grid + k * PERIOD) % window
-            ref = engine_render("violin", phase + seg.size,
-                                [(phase, ("midi", bytes((0x90, key, LIVE_VELOCITY)))),
-                                 (phase + length, ("midi", bytes((0x80, key, 0))))])
-            assert not ref[:phase].any()
-            diffs.append(max_diff(seg, ref[phase:]) / LSB24)
-            if diffs[-1] <= 2.0:
-                break
-        notes.append((o / fs, key, c[key], min(diffs)))
+        # An xrun drops or repeats periods of the recording against jalv's engine clock,
+        # and so moves the idle grid of every later note by a whole number of periods: in
+        # CI runs of 2026-12-17 and 12-18, 2 xruns moved it by 2 and by 4 periods (the
+        # onsets 512 samples closer than the loop's). With no xrun the grid is the first
+        # note's; after one, a note's own tail end names the shift, which must be a whole
+        # number of periods (at most SHIFT_PERIODS per xrun); the note is exact only if
+        # it is then the Engine's sample for sample, its tail's end included.
+        tail = o + int(np.flatnonzero(seg)[-1]) + 1
+        most = SHIFT_PERIODS * min(spoiled, 4)      # < half of 75, the periods' own cycle
+        k = next((k for k in range(-most, most + 1)
+                  if (tail - grid - k * PERIOD) % window == 0), 0)
+        phase = (o - grid - k * PERIOD) % window
+        ref = engine_render("violin", phase + seg.size,
+                            [(phase, ("midi", bytes((0x90, key, LIVE_VELOCITY)))),
+                             (phase + length, ("midi", bytes((0x80, key, 0))))])
+        assert not ref[:phase].any()
+        notes.append((o / fs, key, c[key], max_diff(seg, ref[phase:]) / LSB24))
     keys = sorted({k for _, k, _, _ in notes})
     shown = [(round(t, 3), k, round(float(c), 3), round(d, 2)) for t, k, c, d in notes]
     print(f"\n[plugins] jalv live {LIVE_S:.0f} s ({wall:.1f} s wall): notes (s, key, cents, "
