@@ -56,6 +56,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.command not in ("build-engine", "build-plugin"):    # those say it themselves
+        from .progress import announce_compiles
+
+        announce_compiles()
     try:
         return int(args.func(args) or EXIT_OK)
     except UndertoneError as exc:

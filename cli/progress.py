@@ -1,9 +1,14 @@
-"""A progress bar on stderr for long work; silent when disabled or not a terminal."""
+"""Progress on stderr for long work (a bar; a notice when the kernels compile); silent when
+disabled or not a terminal."""
 
 from __future__ import annotations
 
+import os
 import sys
 import time
+
+COMPILE_NOTICE = ("compiling the kernels for this CPU, which takes seconds; later starts load "
+                  "them from numba's cache")
 
 
 class ProgressBar:
@@ -52,3 +57,26 @@ class ProgressBar:
             self.stream.write("\n")
             self.stream.flush()
             self.drawn = False
+
+
+def announce_compiles(stream=None) -> None:
+    """Say once, on a terminal, when this process starts compiling the kernels (a cache
+    miss: a machine's first start, a new numba or a changed kernel), so the seconds
+    that follow are not a silent hang. Silent in pipes and logs, like the bar's
+    redraws, and in the compile helpers forked from this process."""
+    stream = stream or sys.stderr
+    if not bool(getattr(stream, "isatty", lambda: False)()):
+        return
+    from ..engine.kernels import compile_notice
+
+    pid = os.getpid()
+    said = []
+
+    def say(_name: str) -> None:
+        if said or os.getpid() != pid:
+            return
+        said.append(True)
+        stream.write(f"undertone: {COMPILE_NOTICE}\n")
+        stream.flush()
+
+    compile_notice.on_compile(say)

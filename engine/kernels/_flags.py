@@ -14,6 +14,7 @@ import os
 
 from numba.extending import register_jitable
 
+from . import compile_notice
 from ._cache_guard import KERNELS_DIR, drop_stale
 
 STRICT_MATH = os.environ.get("UNDERTONE_STRICT_MATH", "") not in ("", "0")
@@ -25,6 +26,7 @@ STRICT_MATH = os.environ.get("UNDERTONE_STRICT_MATH", "") not in ("", "0")
 # before any kernel loads from it.
 SALT = f"strict_math={STRICT_MATH} package={__name__.rsplit('.', 1)[0]}"
 drop_stale(KERNELS_DIR, salt=SALT)
+compile_notice.install()
 
 FASTMATH = False if STRICT_MATH else {"reassoc", "contract"}
 
