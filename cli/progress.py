@@ -76,7 +76,10 @@ def announce_compiles(stream=None) -> None:
         if said or os.getpid() != pid:
             return
         said.append(True)
-        stream.write(f"undertone: {COMPILE_NOTICE}\n")
-        stream.flush()
+        try:
+            stream.write(f"undertone: {COMPILE_NOTICE}\n")
+            stream.flush()
+        except (OSError, ValueError):   # a closed terminal must not fail the compile
+            pass
 
     compile_notice.on_compile(say)
