@@ -59,14 +59,19 @@ class ProgressBar:
             self.drawn = False
 
 
+_ANNOUNCING = False          # one notice per process, however often main() runs
+
+
 def announce_compiles(stream=None) -> None:
     """Say once, on a terminal, when this process starts compiling the kernels (a cache
     miss: a machine's first start, a new numba or a changed kernel), so the seconds
     that follow are not a silent hang. Silent in pipes and logs, like the bar's
     redraws, and in the compile helpers forked from this process."""
+    global _ANNOUNCING
     stream = stream or sys.stderr
-    if not bool(getattr(stream, "isatty", lambda: False)()):
+    if _ANNOUNCING or not bool(getattr(stream, "isatty", lambda: False)()):
         return
+    _ANNOUNCING = True
     from ..engine.kernels import compile_notice
 
     pid = os.getpid()

@@ -70,3 +70,28 @@ def test_only_our_kernels_compiles_reach_the_callbacks(tmp_path):
                            text=True, timeout=300) for _ in range(2)]
     assert all(r.returncode == 0 for r in runs), [r.stderr[-1000:] for r in runs]
     assert [r.stdout.strip() for r in runs] == ["['soft_limit']", "[]"]
+
+
+def test_a_listener_never_fails_a_compile(tmp_path):
+    """numba does not catch its listeners' errors. Functions without a module (made by
+    exec, as numba's own jitclass constructors are), and a callback that raises, must
+    still compile: ours and everyone else's."""
+    probe = (
+        "import numba, numpy as np\n"
+        "from numba.experimental import jitclass\n"
+        "from undertone.engine.kernels import compile_notice, string_modal\n"
+        "def boom(name):\n"
+        "    raise RuntimeError('a callback that fails')\n"
+        "compile_notice.on_compile(boom)\n"
+        "ns = {}\n"
+        "exec('def g(x):\\n    return x * 2\\n', ns)\n"
+        "@jitclass([('n', numba.int64)])\n"
+        "class C:\n"
+        "    def __init__(self, n):\n"
+        "        self.n = n\n"
+        "print(numba.njit(ns['g'])(21), C(3).n, string_modal.soft_limit(np.float32(0.25)))\n")
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba-cache"))
+    run = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True,
+                         text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert run.stdout.split() == ["42", "3", "0.25"]

@@ -795,6 +795,7 @@ def test_jalv_live_plays_the_engines_notes_at_pitch(built, jack_server, tmp_path
     grid = o0 + int(np.flatnonzero(x[o0:e0])[-1]) + 1
     assert e0 - grid > gap, "the first note did not die away before the next"
     notes = []
+    shifts = []                     # each exact note's grid shift (periods), in time order
     for o, end in stretches:
         held = x[o + int(SETTLE_S * fs): o + length]
         c = {key: cents(A.pitch_hz(held, fs, min_period_s=0.8 / f0, max_period_s=1.25 / f0),
@@ -805,25 +806,35 @@ def test_jalv_live_plays_the_engines_notes_at_pitch(built, jack_server, tmp_path
         # An xrun drops or repeats periods of the recording against jalv's engine clock,
         # and so moves the idle grid of every later note by a whole number of periods: in
         # CI runs of 2026-12-17 and 12-18, 2 xruns moved it by 2 and by 4 periods (the
-        # onsets 512 samples closer than the loop's). With no xrun the grid is the first
-        # note's; after one, a note's own tail end names the shift, which must be a whole
-        # number of periods (at most SHIFT_PERIODS per xrun); the note is exact only if
-        # it is then the Engine's sample for sample, its tail's end included.
+        # onsets 512 samples closer than the loop's), and 4 xruns in a run here by 17
+        # periods (every note still exact on it). With no xrun the grid is the first
+        # note's. After one, a note's own tail end names the shift, which must be a whole
+        # number of periods (at most SHIFT_PERIODS per xrun); without a tail on such a
+        # shift, the shifts up to one period per xrun are tried. The note is exact only if
+        # it is then the Engine's sample for sample, its tail's end included, and the
+        # shift may change from note to note only as often as there were xruns.
         tail = o + int(np.flatnonzero(seg)[-1]) + 1
         most = SHIFT_PERIODS * min(spoiled, 4)      # < half of 75, the periods' own cycle
-        k = next((k for k in range(-most, most + 1)
-                  if (tail - grid - k * PERIOD) % window == 0), 0)
-        phase = (o - grid - k * PERIOD) % window
-        ref = engine_render("violin", phase + seg.size,
-                            [(phase, ("midi", bytes((0x90, key, LIVE_VELOCITY)))),
-                             (phase + length, ("midi", bytes((0x80, key, 0))))])
-        assert not ref[:phase].any()
-        notes.append((o / fs, key, c[key], max_diff(seg, ref[phase:]) / LSB24))
+        named = [k for k in range(-most, most + 1) if (tail - grid - k * PERIOD) % window == 0]
+        tried = []
+        for k in named or sorted(range(-min(spoiled, 4), min(spoiled, 4) + 1), key=abs):
+            phase = (o - grid - k * PERIOD) % window
+            ref = engine_render("violin", phase + seg.size,
+                                [(phase, ("midi", bytes((0x90, key, LIVE_VELOCITY)))),
+                                 (phase + length, ("midi", bytes((0x80, key, 0))))])
+            assert not ref[:phase].any()
+            tried.append((max_diff(seg, ref[phase:]) / LSB24, k))
+            if tried[-1][0] <= 2.0:
+                break
+        diff, k = min(tried)
+        notes.append((o / fs, key, c[key], diff))
+        shifts.append(k if diff <= 2.0 else None)
     keys = sorted({k for _, k, _, _ in notes})
     shown = [(round(t, 3), k, round(float(c), 3), round(d, 2)) for t, k, c, d in notes]
     print(f"\n[plugins] jalv live {LIVE_S:.0f} s ({wall:.1f} s wall): notes (s, key, cents, "
-          f"max |live - Engine| in 24-bit LSB) {shown}; xruns {xruns}")
-    FIGURES["jalv_live"] = {"notes": notes, "xruns": xruns}
+          f"max |live - Engine| in 24-bit LSB) {shown}; grid shifts (periods) {shifts}; "
+          f"xruns {xruns}")
+    FIGURES["jalv_live"] = {"notes": notes, "xruns": xruns, "grid_shifts": shifts}
     assert len(notes) >= 2 * LIVE_S / (LIVE_LOOP / fs) - 2, notes
     assert keys == sorted(k for _, k, _ in LIVE_NOTES)
     assert all(abs(c) <= PITCH_CENTS for _, _, c, _ in notes), notes
@@ -831,6 +842,8 @@ def test_jalv_live_plays_the_engines_notes_at_pitch(built, jack_server, tmp_path
     exact = sum(d <= 2.0 for _, _, _, d in notes)
     FIGURES["jalv_live"]["exact_notes"] = f"{exact} of {len(notes)}"
     assert exact >= len(notes) - spoiled, (notes, xruns)
+    moved = [k for k in shifts if k is not None]
+    assert sum(a != b for a, b in zip([0] + moved, moved)) <= spoiled, (shifts, xruns)
     if xruns is None:
         pytest.skip("per-client xruns unavailable (server log not readable)")
     allowed = max(xruns["c_client"], XRUN_FLOOR) + xrun_margin(xruns["c_client"])

@@ -31,11 +31,17 @@ def install() -> None:
 
     class _Forward(event.Listener):
         def on_start(self, ev):
-            func = getattr((ev.data or {}).get("dispatcher"), "py_func", None)
-            if not getattr(func, "__module__", "").startswith(_PACKAGE):
-                return
-            for callback in tuple(_CALLBACKS):
-                callback(func.__qualname__)
+            # numba does not catch a listener's error: it would fail the compile (of
+            # any numba function in the process, ours or not), so nothing may escape
+            try:
+                func = getattr((ev.data or {}).get("dispatcher"), "py_func", None)
+                module = getattr(func, "__module__", None)
+                if not (isinstance(module, str) and module.startswith(_PACKAGE)):
+                    return
+                for callback in tuple(_CALLBACKS):
+                    callback(func.__qualname__)
+            except Exception:
+                pass
 
         def on_end(self, ev):
             pass
