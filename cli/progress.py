@@ -27,22 +27,32 @@ class ProgressBar:
         self.last = 0.0
         self.last_quarter = -1
         self.drawn = False
+        self.shown = -1             # the last count drawn
+        self.first = None           # (time, count) of the first update: the work's own start
 
     def update(self, done: int, total: int) -> None:
         if not self.enabled or total <= 0:
             return
         now = time.monotonic()
         frac = done / total
+        if self.first is None:
+            self.first = (now, done)
         if self.tty:
-            if now - self.last < 0.1 and done < total:
+            # at most 10 redraws a second, but the end at once (and only once)
+            if now - self.last < 0.1 and not (done >= total > self.shown):
                 return
             self.last = now
+            self.shown = done
             width = 30
-            filled = int(width * frac)
+            filled = int(width * min(frac, 1.0))
             elapsed = now - self.start
-            eta = elapsed / frac - elapsed if frac > 0 else 0.0
+            # the rate since the first update: the time before it (a first start's
+            # compile) is no measure of the work left
+            t0, d0 = self.first
+            left = (f"{(now - t0) / (done - d0) * max(total - done, 0):5.1f} s left"
+                    if done > d0 else "  ... s left")
             self.stream.write(f"\r{self.label} [{'#' * filled}{'.' * (width - filled)}] "
-                              f"{100 * frac:5.1f}%  {elapsed:5.1f} s, {eta:5.1f} s left")
+                              f"{100 * frac:5.1f}%  {elapsed:5.1f} s, {left}")
             self.stream.flush()
             self.drawn = True
         else:
