@@ -65,12 +65,11 @@ def _portaudio() -> list[str]:
 
 
 def _midi() -> list[str]:
-    from .cmd_play import mido_backend
+    from ..engine.adapters.preflight import rtmidi_backend
+    from ..engine.errors import DeviceError
 
     try:
-        backend, api = mido_backend()
-        names = backend.get_input_names()
-    except Exception as exc:
-        return [f"(rtmidi not available: {str(exc).strip()}; pip install "
-                f"'undertone-engine[realtime]')"]
-    return [f"{n} ({api})" for n in names] or [f"(none, {api} API)"]
+        found = rtmidi_backend("MIDI input")    # says how to install python-rtmidi if missing
+    except DeviceError as exc:
+        return [f"(rtmidi not available: {exc})"]
+    return [f"{n} ({found.api})" for n in found.inputs] or [f"(none, {found.api} API)"]

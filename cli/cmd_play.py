@@ -266,15 +266,6 @@ def _midi_port_stats(source) -> dict:
     return source.port_stats()
 
 
-def mido_backend():
-    """(backend, api): mido's rtmidi backend on the first rtmidi API that works
-    (DeviceError, one line, when python-rtmidi is missing or no API works)."""
-    from ..engine.adapters.preflight import rtmidi_backend
-
-    found = rtmidi_backend(install_hint=False)   # ``undertone devices`` adds its own
-    return found.backend, found.api
-
-
 def _wait_alive(alive, stop: threading.Event, duration) -> float:
     """Like :func:`_wait`, and ends early when ``alive()`` turns False (the audio
     device went away)."""

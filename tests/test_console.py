@@ -7,6 +7,8 @@ import json
 import os
 import re
 import subprocess
+import sys
+import types
 
 import soundfile as sf
 from console import UNDERTONE
@@ -97,3 +99,21 @@ def test_devices_lists_the_three_kinds(tmp_path):
     assert proc.returncode == 0, proc.stderr
     heads = [line for line in proc.stdout.splitlines() if not line.startswith(" ")]
     assert heads == ["JACK:", "PortAudio outputs:", "MIDI inputs (rtmidi):"], proc.stdout
+
+
+def test_devices_says_what_is_missing_for_midi(monkeypatch):
+    """python-rtmidi missing: how to install it; installed but no API works (no JACK
+    server, no ALSA sequencer): what to start, not a pip command that changes nothing."""
+    from undertone.cli import cmd_devices
+    from undertone.engine.adapters import preflight
+
+    monkeypatch.setitem(sys.modules, "rtmidi", None)          # not installed
+    missing = cmd_devices._midi()
+    assert len(missing) == 1 and preflight.INSTALL_RTMIDI in missing[0], missing
+    # installed, and every API it has fails to open (as without JACK or /dev/snd/seq)
+    apis = {f"API_{name}": i for i, name in enumerate(preflight.RTMIDI_APIS)}
+    monkeypatch.setitem(sys.modules, "rtmidi", types.SimpleNamespace(
+        get_compiled_api=lambda: list(apis.values()), **apis))
+    none_works = cmd_devices._midi()
+    assert len(none_works) == 1 and "start a JACK server" in none_works[0], none_works
+    assert preflight.INSTALL_RTMIDI not in none_works[0], none_works

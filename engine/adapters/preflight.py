@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import ctypes
 import dataclasses
+import sys
 
 from ..errors import DeviceError
 from . import _native as N
@@ -143,8 +144,13 @@ def rtmidi_backend(needed_by: str = "rtmidi MIDI input", *,
             return RtMidi(backend, api, inputs)
         except Exception as exc:
             failures.append(f"{api}: {_one_line(exc)}")
+    if not failures:
+        raise DeviceError(f"{needed_by} needs an rtmidi MIDI API, and this python-rtmidi "
+                          f"has none compiled in")
     raise DeviceError(f"{needed_by} needs an rtmidi MIDI API, and none works here "
-                      f"({'; '.join(failures) or 'python-rtmidi has none compiled in'})")
+                      f"({'; '.join(failures)}); start a JACK server"
+                      + (", or load the ALSA sequencer (snd-seq)"
+                         if sys.platform.startswith("linux") else ""))
 
 
 def rtmidi_input(port: str | None, virtual: str | None, *,
