@@ -56,7 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.command not in ("build-engine", "build-plugin"):    # those say it themselves
+    # build-engine and build-plugin say it themselves; --quiet asks for silence
+    quiet = getattr(args, "quiet", False)
+    if args.command not in ("build-engine", "build-plugin") and not quiet:
         from .progress import announce_compiles
 
         announce_compiles()

@@ -14,12 +14,12 @@ NOTICE = "undertone: compiling the kernels for this CPU"
 RENDER = ("render", "--preset", "violin-g", "--duration", "0.2", "-o")
 
 
-def _render_on_a_terminal(tmp_path, cache, name):
+def _render_on_a_terminal(tmp_path, cache, name, *extra):
     """The installed command's render with stderr on a pseudo-terminal, stdout a pipe;
     returns (exit status, what the terminal showed)."""
     leader, follower = pty.openpty()
     env = dict(os.environ, NUMBA_CACHE_DIR=str(cache))
-    proc = subprocess.Popen([UNDERTONE, *RENDER, name], cwd=tmp_path, env=env,
+    proc = subprocess.Popen([UNDERTONE, *RENDER, name, *extra], cwd=tmp_path, env=env,
                             stdout=subprocess.PIPE, stderr=follower, stdin=subprocess.DEVNULL)
     os.close(follower)
     shown = b""
@@ -42,6 +42,13 @@ def test_a_cold_start_announces_its_compile_once_and_a_warm_one_does_not(tmp_pat
     assert status == 0, shown
     assert shown.count(NOTICE) == 1, shown
     status, shown = _render_on_a_terminal(tmp_path, cache, "warm.wav")
+    assert status == 0, shown
+    assert NOTICE not in shown, shown
+
+
+def test_quiet_asks_for_silence_on_a_terminal_too(tmp_path):
+    status, shown = _render_on_a_terminal(tmp_path, tmp_path / "numba-cache", "q.wav",
+                                          "--quiet")
     assert status == 0, shown
     assert NOTICE not in shown, shown
 
