@@ -26,10 +26,6 @@ def _engine(precision="float64"):
     return eng
 
 
-def _entry_types(eng):
-    return backend.entry_types(eng)
-
-
 def _part_types(eng, dispatcher):
     return backend.part_types(dispatcher, backend.entry_types(eng))
 
@@ -40,7 +36,7 @@ def _defined_functions(llvm_ir: str) -> list:
 
 def test_callers_hold_no_copy_of_their_parts():
     eng = _engine()
-    cases = ((EB.engine_process, _entry_types(eng),
+    cases = ((EB.engine_process, backend.entry_types(eng),
               ("process_chunk", "apply_event", "silence_voice")),
              (SL.process_chunk, _part_types(eng, SL.process_chunk),
               ("transition_lanes", "exponential_lanes", "output_lanes", "retune")))
