@@ -4,6 +4,7 @@ Usage: .venv/bin/python benchmarks/run.py     (takes a few minutes; needs jackd 
 latency rows: they start their own servers, see latency.py)
 """
 
+import argparse
 import os
 import sys
 
@@ -26,6 +27,10 @@ def _append(path: str, text: str) -> None:
 
 
 if __name__ == "__main__":
+    argparse.ArgumentParser(
+        description="Regenerate benchmarks/RESULTS.md, results.json and latency.json on this "
+                    "machine: `undertone bench` in full, then the JACK latency rows (a few "
+                    "minutes; the latency rows need jackd).").parse_args()
     results = os.path.join(HERE, "RESULTS.md")
     status = main(["bench", "--json", os.path.join(HERE, "results.json"),
                    "--markdown", results])

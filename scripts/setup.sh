@@ -10,8 +10,15 @@ if [ ! -x .venv/bin/python ]; then
 fi
 stamp=.venv/.undertone-installed
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
-  .venv/bin/python -m pip install --quiet --upgrade pip
-  .venv/bin/python -m pip install --quiet -e ".[test,plot]"
+  # pip's and setuptools' chatter goes to a log, shown only if the install fails.
+  log=.venv/install.log
+  echo "setting up .venv: installing Undertone and its packages (about a minute the first time)" >&2
+  if ! { .venv/bin/python -m pip install --quiet --upgrade pip &&
+         .venv/bin/python -m pip install --quiet -e ".[test,plot]"; } >"$log" 2>&1; then
+    cat "$log" >&2
+    echo "setup failed: pip could not install Undertone (its output is above and in $root/$log)" >&2
+    exit 1
+  fi
   touch "$stamp"
 fi
 # Bytecode for the checkout's modules, even where PYTHONDONTWRITEBYTECODE is set: without
