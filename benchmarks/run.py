@@ -26,6 +26,24 @@ def _append(path: str, text: str) -> None:
     os.replace(tmp, path)
 
 
+def _other_machines(folder: str) -> str:
+    """A section naming the earlier runs kept in ``folder`` (one RESULTS.md each, from
+    other machines), by their "Machine:" line, so this file never hides them."""
+    if not os.path.isdir(folder):
+        return ""
+    lines = []
+    for name in sorted(os.listdir(folder)):
+        if not name.endswith(".md"):
+            continue
+        with open(os.path.join(folder, name)) as f:
+            machine = next((ln.strip() for ln in f if ln.startswith("Machine:")), "Machine: ?")
+        lines.append(f"- [{name}](hosts/{name}): {machine[len('Machine:'):].strip()}")
+    if not lines:
+        return ""
+    return ("## Other machines\n\nThe same benchmark run on other machines (copies of their "
+            "RESULTS.md, kept as they were written):\n\n" + "\n".join(lines) + "\n")
+
+
 if __name__ == "__main__":
     argparse.ArgumentParser(
         description="Regenerate benchmarks/RESULTS.md, results.json and latency.json on this "
@@ -44,3 +62,6 @@ if __name__ == "__main__":
     print(latency.table(rows))
     latency.write_json(os.path.join(HERE, "latency.json"), rows)
     _append(results, latency.markdown(rows))
+    others = _other_machines(os.path.join(HERE, "hosts"))
+    if others:
+        _append(results, others)
