@@ -1142,6 +1142,16 @@ def _sustained(audio, fs):
     return out
 
 
+def _cents_off(seg, fs, f0, windows=4):
+    """|pitch error| of a sustained note in cents: the median over ``windows`` equal
+    parts, so a period that an xrun dropped or repeated in one part (a phase jump the
+    recording keeps) does not move the figure; a wrong pitch moves every part."""
+    parts = np.array_split(seg, windows)
+    cents = [1200 * np.log2(A.pitch_hz(p, fs, min_period_s=0.8 / f0, max_period_s=1.25 / f0)
+                            / f0) for p in parts]
+    return abs(float(np.median(cents)))
+
+
 @pytest.mark.live
 def test_jalv_live_loads_a_lilv_state_and_control_values_STUB(build, jack_server, tmp_path):
     """``jalv -l DIR`` with a state saved by lilv (level by patch:Set, so only the plugin's
@@ -1168,8 +1178,7 @@ def test_jalv_live_loads_a_lilv_state_and_control_values_STUB(build, jack_server
     for seg in results["state"]:
         rms = float(np.sqrt(np.mean(seg.astype(np.float64) ** 2)))
         assert rms == pytest.approx(_stub_rms(build, 0, level0 / 4), rel=0.03)
-        cents = min(abs(1200 * np.log2(A.pitch_hz(seg, fs, min_period_s=0.8 / f,
-                                                  max_period_s=1.25 / f) / f)) for f in f0s)
+        cents = min(_cents_off(seg, fs, f) for f in f0s)
         assert cents <= PITCH_CENTS
     for seg in results["port"]:
         rms = float(np.sqrt(np.mean(seg.astype(np.float64) ** 2)))

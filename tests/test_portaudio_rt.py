@@ -52,7 +52,7 @@ from undertone.engine.runtime.events import EventBuffer
 from console import UNDERTONE
 from rt_tools.jackd import (PERIOD, SAMPLE_RATE, JackServer, jack_env,
                             stop_process)
-from test_realtime_jack import (CALLBACK_TOLERANCE, VOICES, XRUN_FLOOR, stream_window,
+from test_realtime_jack import (VOICES, XRUN_FLOOR, check_callbacks, stream_window,
                                 xrun_margin)
 
 # every test here meets the live JACK server or its timing: see rt_tools/noise.py
@@ -249,7 +249,8 @@ def _window(stream, server, *, busy: bool) -> dict:
     res["underflows"] = res["xruns"]              # PortAudio's output underflow flags
     res["latency_s"] = res["stats"]["output_latency_s"]
     print(f"\n[portaudio] 20 s, {VOICES} voices, {res['label']}: callbacks {res['callbacks']} "
-          f"(nominal {res['nominal']:.0f}, expected from wall time {res['expected']:.0f}); "
+          f"(server periods {res['server_periods']:.0f}, nominal {res['nominal']:.0f}, "
+          f"expected from wall time {res['expected']:.0f}); "
           f"xruns ours {res['ours']} vs jack_simple_client {res['c_client']} (driver "
           f"{res['driver']}; PortAudio underflow flags {res['underflows']}, missed periods "
           f"{res['missed_periods']}); block us p50 {res['p50']:.0f} p99 {res['p99']:.0f} "
@@ -259,8 +260,7 @@ def _window(stream, server, *, busy: bool) -> dict:
 
 def _check_window(res):
     assert res["alive"] and res["sounding"] == VOICES
-    assert abs(res["callbacks"] - res["expected"]) <= CALLBACK_TOLERANCE * res["expected"]
-    assert abs(res["callbacks"] - res["nominal"]) <= CALLBACK_TOLERANCE * res["nominal"]
+    check_callbacks(res)
     theirs = res["c_client"] if res["ours"] is not None else 0
     allowed = max(theirs, XRUN_FLOOR) + xrun_margin(theirs)
     if res["ours"] is not None:

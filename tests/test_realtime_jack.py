@@ -51,7 +51,9 @@ from undertone.engine.errors import DeviceError
 from undertone.engine.runtime.events import EventBuffer
 from undertone.engine.midi.translator import DEFAULT_MAPPINGS, MidiTranslator
 
-from rt_tools.jackd import SAMPLE_RATE, PERIOD, CReference, JackServer, jack_env
+from rt_tools.jackd import (SAMPLE_RATE, PERIOD, CReference, JackServer, ServerClock,
+                            jack_env, periods_between)
+from rt_tools.noise import NOISY_PER_S
 
 # every test here meets the live JACK server or its timing: see rt_tools/noise.py
 pytestmark = pytest.mark.live
@@ -316,6 +318,7 @@ def stream_window(stream, server, client_name: str, *, busy: bool) -> dict:
     callbacks against wall time, the xruns the server log blames on each client, the
     stream's own counters and block times."""
     _sound_chord(stream)
+    clock = ServerClock()
     ref = CReference()
     ref.start()
     stop = threading.Event()
@@ -330,9 +333,9 @@ def stream_window(stream, server, client_name: str, *, busy: bool) -> dict:
             thread.start()
         time.sleep(0.3)
         mark = server.log_mark()
-        s0, t0 = stream.stats(), time.monotonic()
+        f0, s0, t0 = clock.frames(), stream.stats(), time.monotonic()
         time.sleep(WINDOW_S)
-        s1, t1 = stream.stats(), time.monotonic()
+        f1, s1, t1 = clock.frames(), stream.stats(), time.monotonic()
         log = server.xruns_since(mark)
         alive = stream.alive() if hasattr(stream, "alive") else True
     finally:
@@ -340,10 +343,12 @@ def stream_window(stream, server, client_name: str, *, busy: bool) -> dict:
         if thread:
             thread.join()
         ref.stop()
+        clock.close()
     us = stream.block_times_us(s0["callbacks"], s1["callbacks"])
     res = {
         "callbacks": s1["callbacks"] - s0["callbacks"],
         "expected": (t1 - t0) * SAMPLE_RATE / PERIOD,
+        "server_periods": periods_between(f0, f1),
         "nominal": WINDOW_S * SAMPLE_RATE / PERIOD,
         "xruns": s1["xruns"] - s0["xruns"],
         "missed_periods": s1["missed_periods"] - s0["missed_periods"],
@@ -362,7 +367,8 @@ def stream_window(stream, server, client_name: str, *, busy: bool) -> dict:
 def _stream_window(stream, server, *, busy: bool) -> dict:
     res = stream_window(stream, server, stream.client_name, busy=busy)
     print(f"\n[jack] 20 s, {VOICES} voices, {res['label']}: callbacks {res['callbacks']} "
-          f"(nominal {res['nominal']:.0f}, expected from wall time {res['expected']:.0f}); "
+          f"(server periods {res['server_periods']:.0f}, nominal {res['nominal']:.0f}, "
+          f"expected from wall time {res['expected']:.0f}); "
           f"xruns ours {res['ours']} vs jack_simple_client {res['c_client']} "
           f"(driver {res['driver']}; xrun notifications {res['xruns']}, "
           f"missed periods {res['missed_periods']}); block us p50 {res['p50']:.0f} "
@@ -374,10 +380,22 @@ def xrun_margin(c_client_xruns: int) -> float:
     return max(XRUN_MARGIN, XRUN_SIGMAS * (2.0 * c_client_xruns) ** 0.5)
 
 
+def check_callbacks(res):
+    """Our callback ran in every period the server ran; and where the driver kept time
+    (or its log is unreadable), the server ran at the nominal rate, so the callbacks
+    match the wall time too. A driver that wakes late skips periods for every client
+    (rt_tools/noise.py), JACK's own C client included, so then the server's count is the
+    reference."""
+    periods = res["server_periods"]
+    assert abs(res["callbacks"] - periods) <= CALLBACK_TOLERANCE * periods, res
+    if res["driver"] is None or res["driver"] <= NOISY_PER_S * WINDOW_S:
+        assert abs(res["callbacks"] - res["expected"]) <= CALLBACK_TOLERANCE * res["expected"]
+        assert abs(res["callbacks"] - res["nominal"]) <= CALLBACK_TOLERANCE * res["nominal"]
+
+
 def _check_window(res):
     assert res["sounding"] == VOICES
-    assert abs(res["callbacks"] - res["expected"]) <= CALLBACK_TOLERANCE * res["expected"]
-    assert abs(res["callbacks"] - res["nominal"]) <= CALLBACK_TOLERANCE * res["nominal"]
+    check_callbacks(res)
     if res["ours"] is not None:
         ours, theirs = res["ours"], res["c_client"]
     else:                 # server log not readable: JACK's notifications are graph-wide
@@ -580,12 +598,15 @@ def test_end_to_end_midi_to_audio(stream, tmp_path):
 
     for g0, g1 in gaps:             # our own gaps: the audio jumps a period there
         ok &= ~((pos >= g0) & (pos < g1))
-    # Every MIDI message reached the callback, except those sent in a period it missed.
+    # Every MIDI message reached the callback, except those sent in a period it missed,
+    # and none twice, except those the sender wrote just before a period it missed
+    # (JACK leaves the port's old buffer there, and our callback may read it again).
     lost = sum(1 for f, _ in sent["events"] if in_gap(at(f), at(f) + 1))
     received = s1["midi_events"] - s0["midi_events"]
-    assert len(schedule) - lost <= received <= len(schedule), (received, len(schedule), lost)
+    assert len(schedule) - lost <= received <= len(schedule) + sent["repeatable"], (
+        received, len(schedule), lost, sent["repeatable"])
 
-    latencies, cents, skipped = [], [], []
+    latencies, cents, skipped, unpitched = [], [], [], []
     before = int(E2E_SILENCE_BEFORE_S * fs) // 2
     for t, key in onsets:
         i = locate(t)
@@ -601,7 +622,11 @@ def test_end_to_end_midi_to_audio(stream, tmp_path):
         latencies.append(int(nz[0]))
         f0 = 440.0 * 2.0 ** ((key - 69) / 12.0)
         a, b = (where(onset + int(w * fs)) for w in PITCH_WINDOW_S)
-        x = _trusted(audio[a:b], ok[a:b], int(PITCH_MIN_S * fs))
+        lo, hi = _longest_run(ok[a:b])
+        if hi - lo < int(PITCH_MIN_S * fs):
+            unpitched.append(key)   # the recorder was late too often in the note's window
+            continue
+        x = audio[a + lo: a + hi]
         hz = A.pitch_hz(x, fs, min_period_s=0.7 / f0, max_period_s=1.4 / f0)
         cents.append(1200.0 * np.log2(hz / f0))
     latencies = np.array(latencies)
@@ -627,16 +652,19 @@ def test_end_to_end_midi_to_audio(stream, tmp_path):
 
     print(f"\n[jack] end to end: {len(latencies)} of {len(onsets)} notes measured (late around "
           f"{skipped or 'none'}; our missed periods in the run: {len(gaps)}; MIDI messages "
-          f"lost in them: {lost}; the sender was late {sent['late']} times, the recorder's "
+          f"lost in them: {lost}; the sender was late {sent['late']} times (events it may have "
+          f"repeated: {sent['repeatable']}), the recorder's "
           f"frame time stepped irregularly {meta['irregular_steps']} times); MIDI-to-audio "
           f"latency (sender's frame -> first non-zero sample of our output, same graph cycle) "
           f"{latencies.min()}..{latencies.max()} frames = {1e3 * latencies.min() / fs:.3f}.."
           f"{1e3 * latencies.max() / fs:.3f} ms (+ the playback latency JACK reports for our "
           f"outputs, {playback} frames = {1e3 * playback[1] / fs:.2f} ms, to a speaker); pitch "
-          f"error cents {np.round(cents, 1).tolist()}; {identical} of {len(cuts) - 1} notes "
+          f"error cents {np.round(cents, 1).tolist()} (no trusted stretch of "
+          f"{PITCH_MIN_S} s for {unpitched or 'none'}); {identical} of {len(cuts) - 1} notes "
           f"identical to the offline render sample for sample ({excused} excused: a missed "
           f"period)")
     assert len(latencies) >= MIN_MEASURED_NOTES
+    assert len(cents) >= MIN_MEASURED_NOTES, unpitched
     assert latencies.max() - latencies.min() <= 1, latencies
     assert 0 <= latencies.min() <= stream.buffer_size
     assert np.all(np.abs(cents) <= PITCH_TOLERANCE_CENTS), cents

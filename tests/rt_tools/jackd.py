@@ -173,6 +173,42 @@ def stop_process(proc: subprocess.Popen) -> None:
         proc.wait(timeout=5)
 
 
+class ServerClock:
+    """The server's own cycle count, read by a JACK client of the test (never activated).
+
+    ``jack_last_frame_time`` is the frame counter at the start of the current cycle;
+    JACK adds one period to it per cycle it runs, so the difference of two readings is
+    the periods the server ran between them. When the dummy driver wakes late it skips
+    the periods it missed (JackTimedDriver re-anchors its clock), so on a machine that
+    does not keep time this count falls short of the wall time, for every client alike.
+    """
+
+    def __init__(self, name: str = "ut_server_clock"):
+        import ctypes
+
+        from undertone.engine.adapters._native import load_libjack, quiet_stderr
+
+        self.jack = load_libjack()
+        status = ctypes.c_int(0)
+        with quiet_stderr():
+            self.client = self.jack.jack_client_open(name.encode(), 1, ctypes.byref(status))
+        if not self.client:
+            raise RuntimeError(f"cannot open the JACK client {name!r} (status 0x{status.value:x})")
+
+    def frames(self) -> int:
+        return int(self.jack.jack_last_frame_time(self.client))
+
+    def close(self) -> None:
+        if self.client:
+            self.jack.jack_client_close(self.client)
+            self.client = None
+
+
+def periods_between(frames0: int, frames1: int, period: int = PERIOD) -> float:
+    """Periods the server ran from one ``ServerClock.frames`` reading to another."""
+    return ((frames1 - frames0) % (1 << 32)) / period
+
+
 class CReference:
     """``jack_simple_client`` (JACK's own C example client) running beside ours."""
 

@@ -10,7 +10,9 @@ out in the period that holds its frame, at offset ``frame - period start``
 (JACK MIDI is sample-accurate). OUT.json: {"start_frame": F, "events": [[absolute frame,
 [bytes]], ...], "late": n} -- what was actually written, and how many events
 came too late for their period (the callback missed it; they are sent at
-offset 0 of the next one and reported).
+offset 0 of the next one and reported), and "repeatable": the events written in
+a period just before one the callback missed (the port then keeps its old buffer,
+so a reader may get them twice).
 
 A second port, the audio output ``clock``, carries the sender's frame time of
 every sample (``frame % 2**24``, exact in float32). A recorder that records it
@@ -49,8 +51,9 @@ MAX_BYTES = 16                   # per scheduled message
 
 # the callback's state: one int64 row of addresses, sizes and progress
 (S_CLIENT, S_MIDI, S_CLOCK, S_GET_BUFFER, S_LAST_FRAME, S_CLEAR, S_WRITE, S_TIMES, S_BYTES,
- S_SIZES, S_SENT, S_COUNT, S_NEXT, S_START, S_LEAD, S_LATE, S_GO) = range(17)
-N_STATE = 17
+ S_SIZES, S_SENT, S_COUNT, S_NEXT, S_START, S_LEAD, S_LATE, S_GO, S_PREV_FRAME, S_PREV_WROTE,
+ S_REPEATABLE) = range(20)
+N_STATE = 20
 
 
 @njit(cache=True, nogil=True)
@@ -71,7 +74,13 @@ def _send(nframes, st):
         if st[S_GO] == 0:            # not connected yet: what it wrote would be lost
             return 0
         st[S_START] = (c0 + st[S_LEAD]) % U32
+    # A period this callback did not run in: the port kept the buffer of the one before,
+    # so a reader that ran then may have read those events a second time.
+    if st[S_PREV_FRAME] >= 0 and (c0 - st[S_PREV_FRAME]) % U32 > nframes:
+        st[S_REPEATABLE] += st[S_PREV_WROTE]
+    st[S_PREV_FRAME] = c0
     i = st[S_NEXT]
+    first = i
     while i < n:
         rel = (st[S_START] + times[i] - c0) % U32     # frames from this period's start
         if rel >= U32 // 2:                          # in the past: we missed its period
@@ -83,6 +92,7 @@ def _send(nframes, st):
         sent[i] = (c0 + rel) % U32
         i += 1
     N.fence_release()
+    st[S_PREV_WROTE] = i - first
     st[S_NEXT] = i
     return 0
 
@@ -127,6 +137,7 @@ def main(argv=None) -> int:
     st[S_TIMES], st[S_BYTES], st[S_SIZES], st[S_SENT] = (
         a.ctypes.data for a in (times, data, sizes, sent))
     st[S_COUNT], st[S_START], st[S_LEAD] = n, -1, int(args.lead_s * c.rate)
+    st[S_PREV_FRAME] = -1
     try:
         c.activate(_process, st)
         c.connect(f"{c.name}:out", args.to)
@@ -146,7 +157,8 @@ def main(argv=None) -> int:
     with open(args.out, "w") as f:
         json.dump({"start_frame": int(st[S_START]),
                    "events": [[int(sent[i]), list(b)] for i, (_, b) in enumerate(schedule)],
-                   "late": int(st[S_LATE]), "sample_rate": c.rate, "period": c.period}, f)
+                   "late": int(st[S_LATE]), "repeatable": int(st[S_REPEATABLE]),
+                   "sample_rate": c.rate, "period": c.period}, f)
     print("done", flush=True)
     return 0
 
