@@ -53,8 +53,8 @@ def render_bowed():
     return bowed
 
 
-# Live tests (marker ``live``) run once more when they fail while JACK's driver itself
-# was waking late: see rt_tools/noise.py. (tests/ on the path: some tests import this
+# Live tests (marker ``live``) run again (three runs at most) when they fail while JACK's
+# driver itself was waking late: see rt_tools/noise.py. (tests/ on the path: some tests import this
 # file from a subprocess.)
 if os.path.dirname(os.path.abspath(__file__)) not in sys.path:
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))

@@ -1,4 +1,4 @@
-"""Live tests on a machine that does not keep time: run once more, and say so.
+"""Live tests on a machine that does not keep time: run again, and say so.
 
 A test marked ``live`` measures real-time behaviour against JACK's dummy driver
 (callback counts, xruns beside jack_simple_client, latencies, sample-exact
@@ -11,10 +11,12 @@ times during the 20 s jalv test and jack_simple_client missed 20 periods.
 The driver's late wake-ups ("JackTimedDriver::Process XRun" in the server's log)
 happen before any client runs, so they measure the machine, not the engine. When
 a live test fails while the driver woke late more than NOISY_PER_S times a second,
-it runs once more, and the second run decides; the terminal summary lists every
-such rerun with both counts. A test that fails on a quiet machine fails at once,
-and an engine that is wrong fails twice: nothing here turns a failure into a pass
-or a skip.
+it runs again, up to MAX_RUNS runs in all, and the first run that is not such a
+failure decides (or the last run); the terminal summary lists every rerun with its
+counts. A test that fails on a quiet machine fails at once, and an engine that is
+wrong fails every run: nothing here turns a failure into a pass or a skip. (A VM
+seen on 2026-12-18 woke late 26-789 times in 20 s for a quarter of an hour, so one
+rerun was not always enough to find a run the machine kept time in.)
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from .jackd import JackServer, _external_log
 # The driver's late wake-ups per second above which a failure may be the machine's:
 # a quiet run has about 0.1-0.2 (2-4 in 20 s), so 0.5 is 2.5x the quiet maximum.
 NOISY_PER_S = 0.5
+MAX_RUNS = 3
 
 _reruns: list[str] = []
 
@@ -44,25 +47,26 @@ def _noisy_failure(reports, late: int | None, seconds: float) -> bool:
 
 
 def pytest_runtest_protocol(item, nextitem):
-    """Run a live test; once more when it failed on a machine measurably late."""
+    """Run a live test; again (MAX_RUNS in all) while it fails on a machine measurably late."""
     if item.get_closest_marker("live") is None:
         return None
     server = JackServer(log_path=_external_log())
     item.ihook.pytest_runtest_logstart(nodeid=item.nodeid, location=item.location)
-    mark, t0 = server.log_mark(), time.monotonic()
-    reports = runtestprotocol(item, nextitem=nextitem, log=False)
-    seconds = time.monotonic() - t0
-    late = _driver_late(server, mark)
-    if _noisy_failure(reports, late, seconds):
-        line = (f"{item.nodeid}: failed while JACK's driver woke late {late} times in "
-                f"{seconds:.0f} s (over {NOISY_PER_S:g}/s): ran once more")
-        item._initrequest()             # fresh fixtures; what was torn down is set up again
+    runs = []
+    while True:
         mark, t0 = server.log_mark(), time.monotonic()
         reports = runtestprotocol(item, nextitem=nextitem, log=False)
-        late2 = _driver_late(server, mark)
+        seconds = time.monotonic() - t0
+        late = _driver_late(server, mark)
         outcome = "failed" if any(r.failed for r in reports) else "passed"
-        _reruns.append(f"{line}; the second run {outcome} ({late2} late wake-ups in "
-                       f"{time.monotonic() - t0:.0f} s)")
+        runs.append(f"{outcome} ({late} late wake-ups in {seconds:.0f} s)")
+        if len(runs) == MAX_RUNS or not _noisy_failure(reports, late, seconds):
+            break
+        item._initrequest()             # fresh fixtures; what was torn down is set up again
+    if len(runs) > 1:
+        _reruns.append(f"{item.nodeid}: a failure while JACK's driver woke late over "
+                       f"{NOISY_PER_S:g}/s runs again: " + "; ".join(
+                           f"run {k + 1} {r}" for k, r in enumerate(runs)))
     for report in reports:
         item.ihook.pytest_runtest_logreport(report=report)
     item.ihook.pytest_runtest_logfinish(nodeid=item.nodeid, location=item.location)
@@ -71,6 +75,6 @@ def pytest_runtest_protocol(item, nextitem):
 
 def pytest_terminal_summary(terminalreporter):
     if _reruns:
-        terminalreporter.section("live tests run once more (the machine was late)")
+        terminalreporter.section("live tests run again (the machine was late)")
         for line in _reruns:
             terminalreporter.write_line(line)
