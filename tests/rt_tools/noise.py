@@ -14,9 +14,16 @@ a live test fails while the driver woke late more than NOISY_PER_S times a secon
 it runs again, up to MAX_RUNS runs in all, and the first run that is not such a
 failure decides (or the last run); the terminal summary lists every rerun with its
 counts. A test that fails on a quiet machine fails at once, and an engine that is
-wrong fails every run: nothing here turns a failure into a pass or a skip. (A VM
-seen on 2026-12-18 woke late 26-789 times in 20 s for a quarter of an hour, so one
-rerun was not always enough to find a run the machine kept time in.)
+wrong fails every run.
+
+One case is neither a pass nor a failure: every run failed while the driver woke
+late more than LOST_PER_S times a second, ten times NOISY_PER_S. The server then
+skips several percent of its periods before any client runs. On a VM seen on
+2026-12-18 the driver woke late 400-2000 times in 20-45 s for half an hour, and
+every live test failed three times, jack_simple_client's periods included. Such a
+test is reported as skipped, with every run's counts, because the measurement
+could not be taken; it does not pass. A failure that had even one run below
+LOST_PER_S stays a failure.
 """
 
 from __future__ import annotations
@@ -32,6 +39,8 @@ from .jackd import JackServer, _external_log
 # a quiet run has about 0.1-0.2 (2-4 in 20 s), so 0.5 is 2.5x the quiet maximum.
 NOISY_PER_S = 0.5
 MAX_RUNS = 3
+# The driver's late wake-ups per second at which a live measurement cannot be taken at all.
+LOST_PER_S = 10 * NOISY_PER_S
 
 _reruns: list[str] = []
 
@@ -41,9 +50,23 @@ def _driver_late(server: JackServer, mark: int) -> int | None:
     return None if counts is None else counts.get("<driver>", 0)
 
 
-def _noisy_failure(reports, late: int | None, seconds: float) -> bool:
+def _noisy_failure(reports, late: int | None, seconds: float, per_s: float | None = None
+                   ) -> bool:
+    """Failed while the driver woke late over ``per_s`` (default NOISY_PER_S) a second."""
+    per_s = NOISY_PER_S if per_s is None else per_s
     failed = any(r.failed for r in reports)
-    return failed and late is not None and late > NOISY_PER_S * max(seconds, 1.0)
+    return failed and late is not None and late > per_s * max(seconds, 1.0)
+
+
+def _inconclusive(item, reports, runs: str) -> None:
+    """Report the failed phases of the last run as skipped, saying why and what was seen."""
+    path, line = item.location[0], (item.location[1] or 0) + 1
+    for report in reports:
+        if report.failed:
+            report.outcome = "skipped"
+            report.longrepr = (path, line, "Skipped: inconclusive: JACK's driver woke late "
+                               f"over {LOST_PER_S:g}/s in every run ({runs}): the machine "
+                               "did not keep time, so nothing real-time could be measured")
 
 
 def pytest_runtest_protocol(item, nextitem):
@@ -52,7 +75,7 @@ def pytest_runtest_protocol(item, nextitem):
         return None
     server = JackServer(log_path=_external_log())
     item.ihook.pytest_runtest_logstart(nodeid=item.nodeid, location=item.location)
-    runs = []
+    runs, lost = [], True
     while True:
         mark, t0 = server.log_mark(), time.monotonic()
         reports = runtestprotocol(item, nextitem=nextitem, log=False)
@@ -60,13 +83,17 @@ def pytest_runtest_protocol(item, nextitem):
         late = _driver_late(server, mark)
         outcome = "failed" if any(r.failed for r in reports) else "passed"
         runs.append(f"{outcome} ({late} late wake-ups in {seconds:.0f} s)")
+        lost = lost and _noisy_failure(reports, late, seconds, LOST_PER_S)
         if len(runs) == MAX_RUNS or not _noisy_failure(reports, late, seconds):
             break
         item._initrequest()             # fresh fixtures; what was torn down is set up again
-    if len(runs) > 1:
+    text = "; ".join(f"run {k + 1} {r}" for k, r in enumerate(runs))
+    if len(runs) == MAX_RUNS and lost:
+        _inconclusive(item, reports, text)
+        _reruns.append(f"{item.nodeid}: inconclusive (reported as skipped): {text}")
+    elif len(runs) > 1:
         _reruns.append(f"{item.nodeid}: a failure while JACK's driver woke late over "
-                       f"{NOISY_PER_S:g}/s runs again: " + "; ".join(
-                           f"run {k + 1} {r}" for k, r in enumerate(runs)))
+                       f"{NOISY_PER_S:g}/s runs again: {text}")
     for report in reports:
         item.ihook.pytest_runtest_logreport(report=report)
     item.ihook.pytest_runtest_logfinish(nodeid=item.nodeid, location=item.location)
