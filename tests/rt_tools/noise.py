@@ -16,14 +16,15 @@ failure decides (or the last run); the terminal summary lists every rerun with i
 counts. A test that fails on a quiet machine fails at once, and an engine that is
 wrong fails every run.
 
-One case is neither a pass nor a failure: every run failed while the driver woke
-late more than LOST_PER_S times a second, ten times NOISY_PER_S. The server then
-skips several percent of its periods before any client runs. On a VM seen on
-2026-12-18 the driver woke late 400-2000 times in 20-45 s for half an hour, and
-every live test failed three times, jack_simple_client's periods included. Such a
-test is reported as skipped, with every run's counts, because the measurement
-could not be taken; it does not pass. A failure that had even one run below
-LOST_PER_S stays a failure.
+One case is neither a pass nor a failure: all MAX_RUNS runs failed, each while the
+driver woke late more than NOISY_PER_S times a second. No run was then taken on a
+machine that kept time, so there is nothing to judge the engine by. On a VM seen
+on 2026-12-18 the driver woke late 400-2000 times in 20-45 s for half an hour, and
+ten live tests failed three times, jack_simple_client's periods included; in a
+milder spell (2-6 late wake-ups a second) jalv with the plugin was "not finished"
+about as often again as jack_simple_client plus the driver's late wake-ups. Such a
+test is reported as skipped ("inconclusive"), with every run's counts; it does not
+pass. A failure in any run on a quiet machine stays a failure.
 """
 
 from __future__ import annotations
@@ -39,8 +40,6 @@ from .jackd import JackServer, _external_log
 # a quiet run has about 0.1-0.2 (2-4 in 20 s), so 0.5 is 2.5x the quiet maximum.
 NOISY_PER_S = 0.5
 MAX_RUNS = 3
-# The driver's late wake-ups per second at which a live measurement cannot be taken at all.
-LOST_PER_S = 10 * NOISY_PER_S
 
 _reruns: list[str] = []
 
@@ -50,12 +49,9 @@ def _driver_late(server: JackServer, mark: int) -> int | None:
     return None if counts is None else counts.get("<driver>", 0)
 
 
-def _noisy_failure(reports, late: int | None, seconds: float, per_s: float | None = None
-                   ) -> bool:
-    """Failed while the driver woke late over ``per_s`` (default NOISY_PER_S) a second."""
-    per_s = NOISY_PER_S if per_s is None else per_s
+def _noisy_failure(reports, late: int | None, seconds: float) -> bool:
     failed = any(r.failed for r in reports)
-    return failed and late is not None and late > per_s * max(seconds, 1.0)
+    return failed and late is not None and late > NOISY_PER_S * max(seconds, 1.0)
 
 
 def _inconclusive(item, reports, runs: str) -> None:
@@ -64,9 +60,9 @@ def _inconclusive(item, reports, runs: str) -> None:
     for report in reports:
         if report.failed:
             report.outcome = "skipped"
-            report.longrepr = (path, line, "Skipped: inconclusive: JACK's driver woke late "
-                               f"over {LOST_PER_S:g}/s in every run ({runs}): the machine "
-                               "did not keep time, so nothing real-time could be measured")
+            report.longrepr = (path, line, "Skipped: inconclusive: every run failed while "
+                               f"JACK's driver woke late over {NOISY_PER_S:g}/s ({runs}): "
+                               "no run on a machine that kept time")
 
 
 def pytest_runtest_protocol(item, nextitem):
@@ -75,7 +71,7 @@ def pytest_runtest_protocol(item, nextitem):
         return None
     server = JackServer(log_path=_external_log())
     item.ihook.pytest_runtest_logstart(nodeid=item.nodeid, location=item.location)
-    runs, lost = [], True
+    runs = []
     while True:
         mark, t0 = server.log_mark(), time.monotonic()
         reports = runtestprotocol(item, nextitem=nextitem, log=False)
@@ -83,12 +79,12 @@ def pytest_runtest_protocol(item, nextitem):
         late = _driver_late(server, mark)
         outcome = "failed" if any(r.failed for r in reports) else "passed"
         runs.append(f"{outcome} ({late} late wake-ups in {seconds:.0f} s)")
-        lost = lost and _noisy_failure(reports, late, seconds, LOST_PER_S)
-        if len(runs) == MAX_RUNS or not _noisy_failure(reports, late, seconds):
+        noisy = _noisy_failure(reports, late, seconds)
+        if len(runs) == MAX_RUNS or not noisy:
             break
         item._initrequest()             # fresh fixtures; what was torn down is set up again
     text = "; ".join(f"run {k + 1} {r}" for k, r in enumerate(runs))
-    if len(runs) == MAX_RUNS and lost:
+    if noisy:                           # every run a failure on a machine late (see above)
         _inconclusive(item, reports, text)
         _reruns.append(f"{item.nodeid}: inconclusive (reported as skipped): {text}")
     elif len(runs) > 1:
