@@ -315,12 +315,11 @@ def _sound_chord(stream):
 def stream_window(stream, server, client_name: str, *, busy: bool) -> dict:
     """The 20 s window of a running stream (JackStream or PortAudioStream) beside
     jack_simple_client, with or without a busy pure-Python thread in this process:
-    callbacks against wall time, the xruns the server log blames on each client, the
+    callbacks against the server's periods and the wall time, the xruns the server log blames on each client, the
     stream's own counters and block times."""
     _sound_chord(stream)
     clock = ServerClock()
     ref = CReference()
-    ref.start()
     stop = threading.Event()
 
     def spin():
@@ -329,6 +328,7 @@ def stream_window(stream, server, client_name: str, *, busy: bool) -> dict:
 
     thread = threading.Thread(target=spin, daemon=True) if busy else None
     try:
+        ref.start()
         if thread:
             thread.start()
         time.sleep(0.3)
@@ -340,7 +340,7 @@ def stream_window(stream, server, client_name: str, *, busy: bool) -> dict:
         alive = stream.alive() if hasattr(stream, "alive") else True
     finally:
         stop.set()
-        if thread:
+        if thread is not None and thread.is_alive():    # not started if ref.start() failed
             thread.join()
         ref.stop()
         clock.close()
